@@ -1,0 +1,157 @@
+"""`twip-record`: record one trial from a robot's serial link into an MCAP file."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from recorder.session import LinkError, RecordOptions, record
+from recorder.writer import WriteError
+
+EPILOG = """\
+examples:
+  twip-record --port sim --scenario speed_bump --payload-g 20     simulated robot, in process
+  twip-record --port /dev/rfcomm0 --scenario seesaw --payload-g 35 --controller pid
+  twip-record --port socket://127.0.0.1:7000 --duration 30
+  twip-record --port /dev/ttyUSB0 --format csv --columns t_ms,pitch_deg,pwm_l,pwm_r
+
+Ctrl-C (or SIGTERM) ends the trial: the robot is sent S, the file is finished.
+The file is <out>/<YYYYmmdd-HHMMSS>_<scenario>_<payload>g_<controller>_t<NN>.mcap.
+"""
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(
+        prog="twip-record",
+        description="Record a TWIP trial: serial telemetry (TWIP/1) and events into one MCAP file.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "--port",
+        required=True,
+        help="serial device, pyserial URL (socket://, rfc2217://, loop://) or 'sim'",
+    )
+    ap.add_argument("--baud", type=int, default=9600, help="link speed in bit/s (9600)")
+    ap.add_argument(
+        "--format",
+        dest="fmt",
+        choices=("twip", "csv"),
+        default="twip",
+        help="TWIP/1 frames (default) or plain CSV lines",
+    )
+    ap.add_argument(
+        "--columns",
+        default="t_ms,pitch_deg,pwm_l,pwm_r",
+        help="CSV mode: the column of each value (t_ms,pitch_deg,pwm_l,pwm_r"
+        "[,pitch_rate_dps,enc_l,enc_r]; '_' skips one)",
+    )
+    ap.add_argument("--strict", action="store_true", help="reject frames without *CS")
+    ap.add_argument("--out", type=Path, default=Path("trials"), help="output folder (trials/)")
+    ap.add_argument("--file", type=Path, help="write to this file instead of the default name")
+    ap.add_argument(
+        "--scenario",
+        default="flat",
+        help="flat, speed_bump, seesaw, payload_pickup, navigation or free text",
+    )
+    ap.add_argument("--payload-g", type=float, default=0.0, help="payload mass in grams")
+    ap.add_argument("--payload-side", choices=("left", "right"), default="right")
+    ap.add_argument(
+        "--controller",
+        default="lqr",
+        help="lqr, pid or free text (sim: also lqr_published, pid_published)",
+    )
+    ap.add_argument("--trial", type=int, help="trial number (default: next free in --out)")
+    ap.add_argument("--note", default="", help="free-text note stored with the trial")
+    ap.add_argument("--operator", default="", help="who ran the trial")
+    ap.add_argument("--robot-id", default="", help="which robot")
+    ap.add_argument(
+        "--duration",
+        type=float,
+        help="seconds to record (default: until Ctrl-C; with --port sim, the scenario)",
+    )
+    ap.add_argument("--seed", type=int, help="--port sim: random seed of the simulated trial")
+    ap.add_argument(
+        "--camera", default="none", help="camera source: none (only 'none' in this version)"
+    )
+    ap.add_argument("--mission", type=Path, help="mission file for the CCU (not in this version)")
+    ap.add_argument("--rerun", help="live Rerun view (not in this version)")
+    ap.add_argument("--quiet", action="store_true", help="no live status line")
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    if a.camera != "none" or a.mission is not None or a.rerun is not None:
+        print(
+            "twip-record: --camera, --mission and --rerun are not available in this version "
+            "(telemetry only; use --camera none)",
+            file=sys.stderr,
+        )
+        return 2
+    if a.duration is not None and a.duration <= 0:
+        print("twip-record: --duration must be positive", file=sys.stderr)
+        return 2
+    try:
+        from recorder.protocol import CsvDecoder
+
+        columns = tuple(c.strip() for c in a.columns.split(","))
+        if a.fmt == "csv":
+            CsvDecoder(columns)
+    except ValueError as e:
+        print(f"twip-record: {e}", file=sys.stderr)
+        return 2
+    opts = RecordOptions(
+        port=a.port,
+        out=a.out,
+        baud=a.baud,
+        fmt=a.fmt,
+        columns=columns,
+        strict=a.strict,
+        scenario=a.scenario,
+        payload_g=a.payload_g,
+        payload_side=a.payload_side,
+        controller=a.controller,
+        trial=a.trial,
+        note=a.note,
+        operator=a.operator,
+        robot_id=a.robot_id,
+        duration=a.duration,
+        seed=a.seed,
+        file=a.file,
+        status=False if a.quiet else None,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        res = record(opts, stop)
+    except LinkError as e:
+        print(f"twip-record: {e}", file=sys.stderr)
+        return 2
+    except WriteError as e:
+        print(f"twip-record: WRITE FAILED: {e}", file=sys.stderr)
+        return 1
+    except ValueError as e:
+        print(f"twip-record: {e}", file=sys.stderr)
+        return 2
+    ln = res.link
+    print(
+        f"{res.path}  [{res.status}] {res.reason}; {res.telemetry} telemetry frames, "
+        f"{ln['bad_checksum']} bad checksum, {ln['malformed']} malformed, "
+        f"{ln['overlong']} overlong, {ln['lost_frames']} lost",
+        file=sys.stderr,
+    )
+    print(res.path)
+    return 0 if res.status in ("ok", "fell") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""The trial file writer (SPEC §3): JSON channels with JSON Schemas, zstd chunks.
+
+Chunks are closed when they would pass 1 MiB and at least every
+`flush_interval_s`, and then handed to the OS, so a crash of the recorder loses
+at most that interval. Channels are registered on first use, so a file holds
+only the topics it has data for. Thread-safe: the camera path and the telemetry
+path share one writer.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import threading
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from recorder import contract
+
+CHUNK_LIMIT = 1024 * 1024
+_RECORD_OVERHEAD = 64  # message record header and index entry, generous
+
+
+class WriteError(Exception):
+    """The trial file could not be written (disk full, file removed, ...)."""
+
+
+def _software() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"twip {version('twip')}"
+    except PackageNotFoundError:
+        return "twip (source tree)"
+
+
+SOFTWARE = _software()
+
+
+class TrialWriter:
+    def __init__(
+        self,
+        path: str | Path,
+        flush_interval_s: float = 0.5,
+        stream: IO[bytes] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self._own = stream is None
+        try:
+            self._stream: IO[bytes] = stream if stream is not None else open(self.path, "xb")
+        except OSError as e:
+            raise WriteError(f"cannot create {self.path}: {e.strerror or e}") from e
+        self._writer = Writer(
+            self._stream, chunk_size=CHUNK_LIMIT, compression=CompressionType.ZSTD
+        )
+        self._lock = threading.Lock()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._chunk_bytes = 0
+        self._flush_ns = int(flush_interval_s * 1e9)
+        self._last_flush_ns: int | None = None
+        self.messages = 0
+        self.closed = False
+        self._guard(lambda: self._writer.start(profile="", library=SOFTWARE))
+
+    def _guard(self, fn: Any) -> Any:
+        try:
+            return fn()
+        except OSError as e:
+            raise WriteError(f"cannot write {self.path}: {e.strerror or e}") from e
+
+    # ------------------------------------------------------------------ channels
+    def _channel(self, topic: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is not None:
+            return cid
+        t = contract.JSON_TOPICS[topic]
+        sid = self._writer.register_schema(
+            t.schema_name, contract.JSON_SCHEMA_ENCODING, t.schema_bytes
+        )
+        self._schemas[t.schema_name] = sid
+        cid = self._writer.register_channel(topic, contract.JSON_ENCODING, sid)
+        self._channels[topic] = cid
+        self._chunk_bytes += len(t.schema_bytes) + 2 * _RECORD_OVERHEAD
+        return cid
+
+    def register_raw_channel(
+        self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, encoding: str
+    ) -> None:
+        """A non-JSON channel (the protobuf camera images)."""
+        with self._lock:
+            if topic in self._channels:
+                return
+            sid = self._writer.register_schema(schema_name, schema_encoding, schema)
+            self._channels[topic] = self._writer.register_channel(topic, encoding, sid)
+            self._chunk_bytes += len(schema) + 2 * _RECORD_OVERHEAD
+
+    # ------------------------------------------------------------------ writing
+    def write(
+        self, topic: str, message: dict[str, Any], log_time_ns: int, publish_time_ns: int
+    ) -> None:
+        data = json.dumps(message, separators=(",", ":")).encode()
+        self.write_bytes(topic, data, log_time_ns, publish_time_ns)
+
+    def write_bytes(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        with self._lock:
+            if self.closed:
+                raise WriteError(f"{self.path} is already closed")
+            cid = self._channel(topic) if topic in contract.JSON_TOPICS else self._channels[topic]
+            size = len(data) + _RECORD_OVERHEAD
+            if self._chunk_bytes and self._chunk_bytes + size > CHUNK_LIMIT:
+                self._flush_locked()
+            self._chunk_bytes += size
+            self._guard(
+                lambda: self._writer.add_message(
+                    cid, log_time_ns, data, publish_time_ns, sequence=self.messages & 0xFFFFFFFF
+                )
+            )
+            self.messages += 1
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        with self._lock:
+            self._guard(
+                lambda: self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
+            )
+
+    def maybe_flush(self, now_ns: int) -> None:
+        """Close the current chunk if the flush interval has passed."""
+        if self._last_flush_ns is None:
+            self._last_flush_ns = now_ns
+        elif now_ns - self._last_flush_ns >= self._flush_ns:
+            with self._lock:
+                self._flush_locked()
+            self._last_flush_ns = now_ns
+
+    def _flush_locked(self) -> None:
+        self._guard(self._writer.flush)
+        self._chunk_bytes = 0
+
+    def size_bytes(self) -> int:
+        try:
+            return self._stream.tell()
+        except (OSError, ValueError):
+            return 0
+
+    def close(self) -> None:
+        """Finish the file: summary, indexes, footer. Safe to call twice."""
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            try:
+                self._guard(self._writer.finish)
+                self._guard(self._stream.flush)
+                if self._own:
+                    self._guard(lambda: os.fsync(self._stream.fileno()))
+            finally:
+                if self._own:
+                    with contextlib.suppress(OSError):
+                        self._stream.close()
+
+    def abandon(self) -> None:
+        """Close the stream without finishing (after a write error)."""
+        with self._lock:
+            self.closed = True
+            if self._own:
+                with contextlib.suppress(OSError):
+                    self._stream.close()

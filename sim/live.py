@@ -1,0 +1,168 @@
+"""The simulated robot in real time on a pseudo-terminal, as a real robot's serial port.
+
+The slave side of a pty is the robot's "device" (`/dev/pts/N`, optionally
+behind a stable symlink); whatever opens it with pyserial talks TWIP/1 to the
+simulated firmware. Bytes leave at the pace of the configured baud rate,
+command bytes are read back and obeyed. Optional fault injection (corrupted
+frames, noise lines) and a log of every frame sent, for tests.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import os
+import queue
+import threading
+import time
+import tty
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from sim.robot import SimRobot
+
+
+class PtyEndpoint:
+    """A pty pair: the simulator holds the master, the slave path is the robot's port."""
+
+    def __init__(self, symlink: str | Path | None = None) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self._slave)
+        self.symlink = Path(symlink) if symlink else None
+        if self.symlink is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self.symlink.unlink()
+            self.symlink.symlink_to(self.path)
+
+    @property
+    def port(self) -> str:
+        return str(self.symlink) if self.symlink else self.path
+
+    def close(self) -> None:
+        for fd in (self.master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        if self.symlink is not None:
+            with contextlib.suppress(OSError):
+                if self.symlink.is_symlink() and os.readlink(self.symlink) == self.path:
+                    self.symlink.unlink()
+
+
+class LiveSim:
+    """Runs a `SimRobot` against the wall clock, writing its bytes to a pty."""
+
+    def __init__(
+        self,
+        robot: SimRobot,
+        endpoint: PtyEndpoint,
+        sent_log: IO[str] | None = None,
+        corrupt_fraction: float = 0.0,
+        noise_fraction: float = 0.0,
+        fault_seed: int = 0,
+        truth: queue.Queue[dict[str, float]] | None = None,
+    ) -> None:
+        self.robot = robot
+        self.endpoint = endpoint
+        self.sent_log = sent_log
+        self.corrupt_fraction = corrupt_fraction
+        self.noise_fraction = noise_fraction
+        self._rng = np.random.default_rng(fault_seed)
+        self.truth = truth
+        self.stop_event = threading.Event()
+        self.bytes_dropped = 0
+        self.commands: list[str] = []
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self.epoch_ns = time.time_ns()  # wall time of sim t = 0
+
+    # ------------------------------------------------------------------ faults
+    def _maybe_corrupt(self, frame: bytes) -> tuple[bytes, bool]:
+        if self.corrupt_fraction <= 0 or self._rng.random() >= self.corrupt_fraction:
+            return frame, False
+        body_end = frame.rfind(b"*")
+        if body_end <= 2:
+            return frame, False
+        i = int(self._rng.integers(1, body_end))
+        old = frame[i]
+        new = ord("7") if old != ord("7") else ord("3")
+        return frame[:i] + bytes([new]) + frame[i + 1 :], True
+
+    def _log(self, frame: bytes, corrupted: bool, t_s: float) -> None:
+        if self.sent_log is not None:
+            rec = {
+                "t_s": round(t_s, 4),
+                "frame": frame.decode("ascii", "replace"),
+                "corrupted": corrupted,
+            }
+            self.sent_log.write(json.dumps(rec) + "\n")
+            self.sent_log.flush()
+
+    # ------------------------------------------------------------------ loop
+    def _write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            try:
+                n = os.write(self.endpoint.master, view)
+            except BlockingIOError:
+                # nobody is reading and the pty buffer is full: bytes fall on the floor
+                self.bytes_dropped += len(view)
+                return
+            except OSError as e:
+                if e.errno in (errno.EIO, errno.EBADF):
+                    self.bytes_dropped += len(view)
+                    return
+                raise
+            view = view[n:]
+
+    def _read_commands(self) -> None:
+        try:
+            data = os.read(self.endpoint.master, 256)
+        except (BlockingIOError, OSError):
+            return
+        for b in data:
+            c = chr(b)
+            if c.isalpha():
+                self.commands.append(c)
+                self.robot.command(c)
+
+    def run(self, duration_s: float | None = None) -> None:
+        start = time.monotonic()
+        self.epoch_ns = time.time_ns()
+        try:
+            while not self.stop_event.is_set():
+                elapsed = time.monotonic() - start
+                if duration_s is not None and elapsed >= duration_s:
+                    break
+                self._read_commands()
+                self.robot.advance_to(elapsed)
+                for em in self.robot.pop_output(elapsed):
+                    frame, bad = self._maybe_corrupt(em.data)
+                    if self.noise_fraction > 0 and self._rng.random() < self.noise_fraction:
+                        self._write(b"~noise\x07\x01~\r\n")
+                    self._log(em.data, bad, em.t_s)
+                    self._write(frame)
+                if self.truth is not None:
+                    for tr in self.robot.pop_truth():
+                        self.truth.put(tr)
+                else:
+                    self.robot.truth.clear()
+                time.sleep(0.002)
+        except BaseException as e:  # reported by the owner of the thread
+            self.error = e
+            raise
+
+    def start(self, duration_s: float | None = None) -> None:
+        self._thread = threading.Thread(
+            target=self.run, args=(duration_s,), name="twip-sim", daemon=True
+        )
+        self._thread.start()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)

@@ -1,0 +1,6 @@
+"""Trial analysis: load trial files, compute the metrics of SPEC §4, report them."""
+
+from analysis.loader import Trial, TrialLoadError, load_trial
+from analysis.metrics import MetricParams
+
+__all__ = ["MetricParams", "Trial", "TrialLoadError", "load_trial"]

@@ -246,7 +246,8 @@ SIM_TRUTH = Topic(
                 "wheel_load_left_n",
                 "wheel_load_right_n",
             )
-        },
+        }
+        | {"t_robot_ms": {**_INT, "description": "robot millis() at t_s (extension)"}},
         ["t_s", "x_m", "y_m", "yaw_deg", "pitch_deg", "pitch_rate_dps", "roll_deg"],
     ),
     "simulator ground truth, >= 100 Hz",

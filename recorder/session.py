@@ -8,6 +8,7 @@ robot in this process behind a real pseudo-terminal. Whatever ends the trial
 
 from __future__ import annotations
 
+import os
 import queue
 import re
 import sys
@@ -75,11 +76,9 @@ def open_link(port: str, baud: int) -> serial.SerialBase:
     try:
         return serial.serial_for_url(port, baudrate=baud, timeout=0.05, write_timeout=0.5)
     except (serial.SerialException, ValueError, OSError) as e:
-        reason = str(e)
-        # pyserial's messages repeat the port; keep the cause
-        m = re.search(r"\[Errno \d+\] ([^:']+)", reason)
-        if m:
-            reason = m.group(1)
+        # pyserial's messages repeat the port and the errno; keep the cause
+        errno_ = getattr(e, "errno", None)
+        reason = os.strerror(errno_) if isinstance(errno_, int) else str(e)
         raise LinkError(f"cannot open port {port}: {reason}") from e
 
 

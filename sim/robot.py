@@ -99,7 +99,7 @@ class SimRobot:
         self._seq = 0
         self._uart_free_s = 0.0
         self._out: deque[Emitted] = deque()
-        self.truth: deque[dict[str, float]] = deque()
+        self.truth: deque[dict[str, float]] = deque()  # t_robot_ms is an int
         self._script = deque(self.scenario.script if setup.script else ())
         self._next_telemetry_s = 0.0
         self._period_s = 1.0 / setup.telemetry_hz
@@ -361,6 +361,7 @@ class SimRobot:
         self.truth.append(
             {
                 "t_s": round(float(x[K.T]), 6),
+                "t_robot_ms": self.millis(),
                 "x_m": float(x[K.X_M]),
                 "y_m": float(x[K.Y_M]),
                 "yaw_deg": math.degrees(float(x[K.PSI])),

@@ -1,0 +1,168 @@
+"""`twip-sim`: the simulated robot, live on a pseudo-terminal or in batch."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from sim.params import CONTROLLERS
+from sim.scenarios import SCENARIOS
+
+EPILOG = """\
+examples:
+  twip-sim serve --scenario speed_bump --payload-g 20     prints the pty path to record
+  twip-record --port /dev/pts/5 --scenario speed_bump --payload-g 20
+  twip-sim matrix --out trials/ --trials 5 --seed 1
+"""
+
+
+def _trial_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--scenario", default="flat", choices=sorted(SCENARIOS))
+    ap.add_argument("--controller", default="lqr", choices=CONTROLLERS)
+    ap.add_argument("--payload-g", type=float, default=0.0)
+    ap.add_argument("--payload-side", choices=("left", "right"), default="right")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--baud", type=int, default=9600, help="link speed to pace output at")
+    ap.add_argument("--telemetry-hz", type=float, default=25.0)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(
+        prog="twip-sim",
+        description="Simulated TWIP robot: the paper's physics and firmware, speaking TWIP/1.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("serve", help="run the robot in real time on a pseudo-terminal")
+    _trial_args(s)
+    s.add_argument("--link", type=Path, help="also make this symlink to the pty (stable path)")
+    s.add_argument("--duration", type=float, help="seconds to run (default: until stopped)")
+    s.add_argument(
+        "--no-script",
+        action="store_true",
+        help="do not drive the scenario's operator script (leave it to the CCU)",
+    )
+    s.add_argument("--t0-ms", type=int, default=0, help="robot millis() at boot (test wraps)")
+    s.add_argument("--clock-drift-ppm", type=float, default=0.0, help="robot crystal error")
+    s.add_argument(
+        "--corrupt",
+        type=float,
+        default=0.0,
+        help="fraction of frames sent with a corrupted byte (tests)",
+    )
+    s.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        help="fraction of frames preceded by a garbage line (tests)",
+    )
+    s.add_argument("--sent-log", type=Path, help="write every frame sent as JSON lines (tests)")
+    m = sub.add_parser("matrix", help="the paper's experiment matrix, in batch")
+    m.add_argument("--out", type=Path, default=Path("trials"))
+    m.add_argument("--trials", type=int, default=5, help="trials per condition (5)")
+    m.add_argument("--seed", type=int, default=1)
+    m.add_argument("--jobs", type=int, help="processes (default: all cores)")
+    m.add_argument("--scenarios", default="speed_bump,seesaw")
+    m.add_argument("--payloads", default="10,20,35", help="grams, comma-separated")
+    m.add_argument("--controllers", default="lqr,pid")
+    return ap.parse_args(argv)
+
+
+def serve(a: argparse.Namespace) -> int:
+    from sim.live import LiveSim, PtyEndpoint
+    from sim.robot import SimRobot, TrialSetup
+
+    setup = TrialSetup(
+        scenario=a.scenario,
+        controller=a.controller,
+        payload_g=a.payload_g,
+        payload_side=a.payload_side,
+        seed=a.seed,
+        baud=a.baud,
+        telemetry_hz=a.telemetry_hz,
+        t0_ms=a.t0_ms,
+        clock_drift_ppm=a.clock_drift_ppm,
+        script=not a.no_script,
+    )
+    robot = SimRobot(setup)
+    endpoint = PtyEndpoint(a.link)
+    log = open(a.sent_log, "w") if a.sent_log else None
+    sim = LiveSim(
+        robot,
+        endpoint,
+        sent_log=log,
+        corrupt_fraction=a.corrupt,
+        noise_fraction=a.noise,
+        fault_seed=a.seed,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, _f: object) -> None:
+        sim.stop_event.set()
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    print(f"twip-sim: robot on {endpoint.port}", flush=True)
+    print(
+        f"twip-sim: {a.scenario}, {a.controller}, {a.payload_g:g} g, seed {a.seed}, "
+        f"{a.baud} bit/s; Ctrl-C to stop",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        sim.run(a.duration)
+    finally:
+        endpoint.close()
+        if log:
+            log.close()
+    print(
+        f"twip-sim: stopped at t = {robot.t_s:.1f} s; commands received: "
+        f"{''.join(sim.commands) or '-'}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def matrix(a: argparse.Namespace) -> int:
+    from sim.batch import matrix_specs, progress_bar, run_specs
+
+    try:
+        payloads = [float(p) for p in a.payloads.split(",")]
+    except ValueError:
+        print(f"twip-sim: --payloads must be numbers: {a.payloads!r}", file=sys.stderr)
+        return 2
+    scen = [s for s in a.scenarios.split(",") if s]
+    ctrls = [c for c in a.controllers.split(",") if c]
+    bad = [s for s in scen if s not in SCENARIOS] + [c for c in ctrls if c not in CONTROLLERS]
+    if bad or a.trials < 1:
+        print(f"twip-sim: unknown scenario/controller {bad} or --trials < 1", file=sys.stderr)
+        return 2
+    specs = matrix_specs(a.out, a.trials, a.seed, scen, payloads, ctrls)
+    t0 = time.perf_counter()
+    outs = run_specs(specs, a.jobs, progress_bar(sys.stderr))
+    wall = time.perf_counter() - t0
+    sim_s = sum(o.sim_seconds for o in outs)
+    fell = sum(o.status == "fell" for o in outs)
+    print(
+        f"twip-sim: {len(outs)} trials ({fell} fell) in {wall:.1f} s wall, "
+        f"{sim_s / wall:.0f}x real time, written to {a.out}/",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    if a.cmd == "serve":
+        return serve(a)
+    return matrix(a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

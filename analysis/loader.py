@@ -22,13 +22,11 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 
+from analysis.mcapscan import Scan, ScanError, scan_file
 from recorder import contract
 
 WRAP_MS = 1 << 32
-_MAGIC = b"\x89MCAP0\r\n"
 
 
 class TrialLoadError(Exception):
@@ -57,69 +55,26 @@ class Trial:
         return self.df(contract.TELEMETRY.name)
 
 
-@dataclass
-class _Raw:
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    msgs: dict[int, list[Message]] = field(default_factory=dict)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    finished: bool = False
-    error: str | None = None
-
-
-def _read_raw(path: Path) -> _Raw:
-    raw = _Raw()
-    try:
-        f = open(path, "rb")
-    except OSError as e:
-        raise TrialLoadError(f"cannot open: {e.strerror or e}") from e
-    with f:
-        head = f.read(len(_MAGIC))
-        if len(head) == 0:
-            raise TrialLoadError("empty file")
-        if head != _MAGIC:
-            raise TrialLoadError("not an MCAP file (bad magic)")
-        f.seek(0)
-        try:
-            for rec in StreamReader(f, record_size_limit=256 * 2**20).records:
-                if isinstance(rec, Message):
-                    raw.msgs.setdefault(rec.channel_id, []).append(rec)
-                elif isinstance(rec, Channel):
-                    raw.channels[rec.id] = rec
-                elif isinstance(rec, Schema):
-                    raw.schemas[rec.id] = rec
-                elif isinstance(rec, Metadata):
-                    raw.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Footer):
-                    raw.finished = True
-        except Exception as e:
-            raw.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
-    return raw
-
-
-def _decode_json(msgs: list[Message]) -> list[dict[str, Any]]:
-    if not msgs:
+def _decode_json(datas: list[bytes]) -> list[dict[str, Any]]:
+    if not datas:
         return []
-    blob = b"[" + b",".join(m.data for m in msgs) + b"]"
     try:
-        out: list[dict[str, Any]] = json.loads(blob)
+        out: list[dict[str, Any]] = json.loads(b"[" + b",".join(datas) + b"]")
         return out
     except ValueError:
-        good = []
-        for m in msgs:
+        good: list[dict[str, Any]] = []
+        for d in datas:
             try:
-                good.append(json.loads(m.data))
+                good.append(json.loads(d))
             except ValueError:
                 good.append({})
         return good
 
 
-def _frame(msgs: list[Message]) -> pd.DataFrame:
-    df = pd.DataFrame.from_records(_decode_json(msgs))
-    df["log_time_ns"] = np.fromiter((m.log_time for m in msgs), dtype=np.int64, count=len(msgs))
-    df["publish_time_ns"] = np.fromiter(
-        (m.publish_time for m in msgs), dtype=np.int64, count=len(msgs)
-    )
+def _frame(scan: Scan, cid: int) -> pd.DataFrame:
+    df = pd.DataFrame.from_records(_decode_json(scan.data[cid]))
+    df["log_time_ns"] = np.asarray(scan.log[cid], dtype=np.int64)
+    df["publish_time_ns"] = np.asarray(scan.pub[cid], dtype=np.int64)
     return df
 
 
@@ -169,43 +124,55 @@ def _by_publish(pub: np.ndarray, tel_pub: np.ndarray, tel_t: np.ndarray) -> np.n
 
 
 def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:
-    """Read a trial file. Raises `TrialLoadError` when it is not a readable MCAP file."""
+    """Read a trial file. Raises `TrialLoadError` when it is not a readable MCAP file.
+
+    `topics` limits which JSON topics are decoded (all by default).
+    """
     path = Path(path)
-    raw = _read_raw(path)
+
+    def want(topic: str) -> bool:
+        return topic != contract.CAMERA_IMAGE_TOPIC and (topics is None or topic in topics)
+
+    try:
+        scan = scan_file(str(path), want)
+    except OSError as e:
+        raise TrialLoadError(f"cannot open: {e.strerror or e}") from e
+    except ScanError as e:
+        raise TrialLoadError(str(e)) from e
     warnings: list[str] = []
-    n_msgs = sum(len(v) for v in raw.msgs.values())
-    if not raw.finished:
-        if n_msgs == 0 and not raw.channels:
+    n_msgs = sum(scan.counts.values())
+    if not scan.finished:
+        if n_msgs == 0:
             raise TrialLoadError(
-                "truncated before any data" + (f" ({raw.error})" if raw.error else "")
+                "truncated before any data" + (f" ({scan.torn})" if scan.torn else "")
             )
+        salv = (
+            f", {scan.salvaged_from_torn_chunk} of them from the torn last chunk"
+            if scan.salvaged_from_torn_chunk
+            else ""
+        )
         warnings.append(
-            f"unfinished file (no summary{'; ' + raw.error if raw.error else ''}): "
-            f"recovered {n_msgs} messages up to the last complete chunk"
+            f"unfinished file (the recorder did not close it): recovered {n_msgs} messages{salv}"
         )
     frames: dict[str, pd.DataFrame] = {}
     camera = 0
-    for cid, ch in raw.channels.items():
-        msgs = raw.msgs.get(cid, [])
+    for cid, ch in scan.channels.items():
         if ch.topic == contract.CAMERA_IMAGE_TOPIC:
-            camera = len(msgs)
+            camera = scan.counts.get(cid, 0)
             continue
-        if ch.message_encoding != contract.JSON_ENCODING or not msgs:
+        if ch.message_encoding != contract.JSON_ENCODING or not scan.data.get(cid):
             continue
-        if topics is not None and ch.topic not in topics:
-            continue
-        frames[ch.topic] = _frame(msgs)
+        frames[ch.topic] = _frame(scan, cid)
     _place_in_robot_time(frames)
-    trial = Trial(path, raw.metadata, frames, warnings, raw.finished, camera)
-    return trial
+    return Trial(path, scan.metadata, frames, warnings, scan.finished, camera)
 
 
 def _place_in_robot_time(frames: dict[str, pd.DataFrame]) -> None:
     tel = frames.get(contract.TELEMETRY.name)
     if tel is None or tel.empty:
         return
-    tel.sort_values("publish_time_ns", inplace=True, kind="stable")
-    tel.reset_index(drop=True, inplace=True)
+    tel = tel.sort_values("publish_time_ns", kind="stable").reset_index(drop=True)
+    frames[contract.TELEMETRY.name] = tel
     tel_pub = tel["publish_time_ns"].to_numpy()
     tel_ms = tel["t_robot_ms"].to_numpy(dtype=np.int64)
     tel_t = robot_seconds(tel_ms, tel_pub)

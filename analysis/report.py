@@ -268,7 +268,7 @@ def analyse_file(path: str | Path, p: M.MetricParams) -> TrialAnalysis:
 # ----------------------------------------------------------------------------- statistics
 
 
-def summary_stats(values: Iterable[float]) -> dict[str, float | int | None]:
+def summary_stats(values: Iterable[Any]) -> dict[str, float | int | None]:
     v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
     n = len(v)
     out: dict[str, float | int | None] = {

@@ -191,7 +191,8 @@ def progress_bar(stream: object = sys.stderr) -> Callable[[int, int, TrialOutcom
         width = 30
         fill = int(width * done / total)
         el = time.perf_counter() - t0
-        line = f"\r[{'#' * fill}{'.' * (width - fill)}] {done}/{total} trials  {el:5.1f} s  {o.path.name}"
+        bar = "#" * fill + "." * (width - fill)
+        line = f"\r[{bar}] {done}/{total} trials  {el:5.1f} s  {o.path.name}"
         stream.write(line[:120].ljust(120))  # type: ignore[attr-defined]
         if done == total:
             stream.write("\n")  # type: ignore[attr-defined]

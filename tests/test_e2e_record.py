@@ -193,7 +193,7 @@ def test_sigint_finishes_the_file_and_stops_the_robot(tmp_path: Path, env: dict[
         )
         time.sleep(4.0)
         rec.send_signal(signal.SIGINT)
-        out, err = rec.communicate(timeout=20)
+        _out, err = rec.communicate(timeout=20)
     finally:
         sim.send_signal(signal.SIGTERM)
         sim.communicate(timeout=10)

@@ -1,0 +1,18 @@
+"""Run every benchmark and print its figures (on demand; not part of the test run)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_decoder
+import bench_recorder_cpu
+import bench_report
+import bench_sim
+
+if __name__ == "__main__":
+    for mod in (bench_decoder, bench_sim, bench_report, bench_recorder_cpu):
+        mod.main()

@@ -1,0 +1,53 @@
+"""The trial writer: chunks <= 1 MiB, flushed on time, readable before it is finished."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+
+from analysis.loader import load_trial
+from recorder import contract
+from recorder.writer import CHUNK_LIMIT, TrialWriter
+
+
+def test_chunks_stay_under_a_mebibyte(tmp_path: Path) -> None:
+    p = tmp_path / "t.mcap"
+    w = TrialWriter(p, flush_interval_s=3600)
+    big = "x" * 20_000
+    for i in range(300):
+        w.write(contract.ROBOT_TEXT.name, {"text": big}, i, i)
+    w.close()
+    with open(p, "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) >= 5
+    assert max(c.uncompressed_size for c in chunks) <= CHUNK_LIMIT
+    assert all(c.compression == "zstd" for c in chunks)
+
+
+def test_unfinished_file_is_readable_up_to_the_last_flush(tmp_path: Path) -> None:
+    p = tmp_path / "t.mcap"
+    w = TrialWriter(p, flush_interval_s=0.5)
+    w.metadata("trial", {"scenario": "flat"})
+    for i in range(100):
+        msg = {
+            "t_robot_ms": i * 40,
+            "seq": i % 256,
+            "pitch_deg": 0.1 * i,
+            "pwm_left": 1,
+            "pwm_right": 2,
+        }
+        w.write(contract.TELEMETRY.name, msg, i * 40_000_000, i * 40_000_000)
+        w.maybe_flush(i * 40_000_000)
+    # simulate kill -9: the stream is never finished
+    w._stream.flush()
+    tr = load_trial(p)
+    assert not tr.finished and any("unfinished" in x for x in tr.warnings)
+    n = len(tr.telemetry)
+    assert 100 - n <= 0.5 / 0.04 + 1  # at most one flush interval is missing
+    w.close()
+    with open(p, "rb") as f:
+        assert make_reader(f).get_summary() is not None
+    assert len(load_trial(p).telemetry) == 100

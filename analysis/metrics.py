@@ -57,7 +57,7 @@ class Recovery:
     recovered: bool
     recovery_s: float | None  # from onset
     from_peak_s: float | None
-    steady_deg: float
+    steady_deg: float | None
     band_deg: float
     t_recovered_s: float | None
     reason: str | None = None
@@ -131,15 +131,15 @@ def recovery(t: np.ndarray, theta: np.ndarray, t0: float, peak: Peak, p: MetricP
     reach T + hold (within half a sample period) for the hold to count.
     """
     t_end = t0 + p.window_s
-    ms = _window(t, t_end - p.steady_s, t_end)
     band = max(p.band_deg, p.band_frac * peak.magnitude_deg)
-    if not ms.any():
-        return Recovery(False, None, None, math.nan, band, None, "no samples in the steady window")
-    ss = float(theta[ms].mean())
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    if t[-1] < t_end - dt:
+    if len(t) == 0 or t[-1] < t_end - dt:
         reason = "telemetry ends before the recovery window does"
-        return Recovery(False, None, None, ss, band, None, reason)
+        return Recovery(False, None, None, None, band, None, reason)
+    ms = _window(t, t_end - p.steady_s, t_end)
+    if not ms.any():
+        return Recovery(False, None, None, None, band, None, "no samples in the steady window")
+    ss = float(theta[ms].mean())
     ok = np.abs(theta - ss) <= band
     n = len(t)
     # index of the next out-of-band sample at or after i (n if none)

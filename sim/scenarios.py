@@ -51,10 +51,10 @@ SCENARIOS: dict[str, Scenario] = {
         ),
         Scenario(
             "payload_pickup",
-            11.0,
-            ((0.5, "F"), (2.5, "S"), (3.0, "G"), (4.0, "U"), (6.0, "F"), (8.5, "S")),
+            12.0,
+            ((0.3, "F"), (1.3, "S"), (3.0, "G"), (4.0, "U"), (7.5, "F"), (10.0, "S")),
             payload_from_start=False,
-            description="approach, grip, lift at t = 4 s, carry",
+            description="approach, grip, lift at t = 4 s, hold (the PWM windows), carry",
         ),
         Scenario(
             "navigation",

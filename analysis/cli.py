@@ -14,14 +14,14 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from analysis.loader import TrialLoadError
+from analysis.loader import TrialLoadError, load_trial
 from analysis.metrics import MetricParams
-from analysis.report import METRIC_FIELDS, analyse_file, build_report
+from analysis.report import METRIC_FIELDS, analyse, build_report
 
 EPILOG = """\
 examples:
   twip-report trials/*.mcap
-  twip-report trials/ --json report.json --csv trials.csv
+  twip-report trials/ --json report.json --csv trials.csv --html report/ --jobs 2
   twip-report trials/*.mcap --json - --band-deg 1.5 --hold-s 0.3
 
 exit status: 0 every file analysed, 1 some failed (named in 'errors'), 2 usage error.
@@ -44,6 +44,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("files", nargs="+", type=Path, help="trial files or folders of them")
     ap.add_argument("--json", dest="json_out", help="write the JSON report to PATH ('-': stdout)")
     ap.add_argument("--csv", dest="csv_out", type=Path, help="one row per trial")
+    ap.add_argument(
+        "--html",
+        dest="html_out",
+        type=Path,
+        help="write a report page with plots to DIR/index.html",
+    )
     ap.add_argument("--jobs", type=int, default=1, help="processes to analyse with (1)")
     ap.add_argument(
         "--per-trial",
@@ -72,26 +78,79 @@ def expand(paths: list[Path]) -> list[Path]:
     return out
 
 
-def _one(args: tuple[Path, MetricParams]) -> tuple[dict[str, Any] | None, dict[str, str] | None]:
-    path, params = args
+def _one(
+    args: tuple[Path, MetricParams, bool],
+) -> tuple[dict[str, Any] | None, dict[str, str] | None, dict[str, str] | None]:
+    """Analyse one file (in a worker process): (entry, error, plots)."""
+    path, params, want_plots = args
     try:
-        return analyse_file(path, params).entry, None
+        trial = load_trial(path)
+        a = analyse(trial, params)
+        plots = None
+        if want_plots:
+            from analysis.plots import trial_plots
+
+            plots = trial_plots(trial, a, params)
+        return a.entry, None, plots
     except TrialLoadError as e:
-        return None, {"file": str(path), "error": str(e)}
+        return None, {"file": str(path), "error": str(e)}, None
     except Exception as e:
-        return None, {"file": str(path), "error": f"could not analyse: {type(e).__name__}: {e}"}
+        err = f"could not analyse: {type(e).__name__}: {e}"
+        return None, {"file": str(path), "error": err}, None
 
 
-def run(paths: list[Path], params: MetricParams, jobs: int = 1) -> dict[str, Any]:
-    work = [(p, params) for p in paths]
+def run(
+    paths: list[Path],
+    params: MetricParams,
+    jobs: int = 1,
+    plots: dict[str, dict[str, str]] | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Analyse files (across `jobs` processes); fills `plots` by file when given."""
+    work = [(p, params, plots is not None) for p in paths]
+    bar = _Progress(len(work), progress)
+    results = []
     if jobs > 1 and len(work) > 1:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
-            results = list(ex.map(_one, work, chunksize=max(1, len(work) // (4 * jobs))))
+            for r in ex.map(_one, work, chunksize=max(1, len(work) // (8 * jobs))):
+                results.append(r)
+                bar.step()
     else:
-        results = [_one(w) for w in work]
-    entries = [e for e, _ in results if e is not None]
-    errors = [err for _, err in results if err is not None]
+        for w in work:
+            results.append(_one(w))
+            bar.step()
+    bar.done()
+    entries = [e for e, _, _ in results if e is not None]
+    errors = [err for _, err, _ in results if err is not None]
+    if plots is not None:
+        for e, _, pl in results:
+            if e is not None and pl is not None:
+                plots[e["file"]] = pl
     return build_report(entries, errors, params)
+
+
+class _Progress:
+    """A progress bar on stderr when it is a terminal."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total, self.n = total, 0
+        self.enabled = enabled and total > 1 and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def step(self) -> None:
+        self.n += 1
+        if self.enabled:
+            fill = int(30 * self.n / self.total)
+            el = time.perf_counter() - self.t0
+            sys.stderr.write(
+                f"\r[{'#' * fill}{'.' * (30 - fill)}] {self.n}/{self.total} files {el:5.1f} s"
+            )
+            sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\r" + " " * 60 + "\r")
+            sys.stderr.flush()
 
 
 def _fmt(v: Any, nd: int = 2) -> str:
@@ -259,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
         print("twip-report: no trial files found", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    rep = run(paths, params, max(1, a.jobs))
+    plots: dict[str, dict[str, str]] | None = {} if a.html_out else None
+    rep = run(paths, params, max(1, a.jobs), plots, progress=True)
     el = time.perf_counter() - t0
     to_stdout = a.json_out == "-"
     text = render_terminal(rep, a.per_trial or len(paths) <= 20)
@@ -272,6 +332,11 @@ def main(argv: list[str] | None = None) -> int:
             Path(a.json_out).write_text(blob + "\n")
     if a.csv_out:
         write_csv(rep, a.csv_out)
+    if a.html_out:
+        from analysis.html import render
+
+        page = render(rep, plots or {}, a.html_out)
+        print(f"twip-report: report page {page}", file=sys.stderr)
     print(
         f"twip-report: {len(rep['trials'])} analysed, {len(rep['errors'])} failed in {el:.2f} s",
         file=sys.stderr,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -115,8 +116,9 @@ def analyse(trial: Trial, p: M.MetricParams) -> TrialAnalysis:
         warnings.append(f"{entry['lost_frames']} telemetry/robot frames lost on the link")
     if rate is not None and rate < p.low_rate_hz:
         warnings.append(
-            f"telemetry rate {rate:.1f} Hz is below {p.low_rate_hz:g} Hz: peak pitch may be "
-            f"underestimated and recovery time is uncertain by about ±{1 / rate:.2f} s"
+            f"telemetry rate {rate:.1f} Hz is below {p.low_rate_hz:g} Hz: sampling alone may "
+            f"move the recovery time by more than 0.05 s (about ±{1 / rate:.2f} s here) and "
+            "the peak pitch by more than 0.25° (docs/metrics.md)"
         )
     drift = clock_drift_ppm(trial)
     if drift is not None and abs(drift) > 1000:
@@ -319,7 +321,10 @@ def welch_p(a: list[float], b: list[float]) -> float | None:
         return None
     if np.var(a, ddof=1) == 0 and np.var(b, ddof=1) == 0:
         return None
-    r = stats.ttest_ind(a, b, equal_var=False)
+    with warnings.catch_warnings():
+        # nearly identical samples: scipy warns about precision, the p-value stands
+        warnings.simplefilter("ignore", RuntimeWarning)
+        r = stats.ttest_ind(a, b, equal_var=False)
     p = float(r.pvalue)
     return p if math.isfinite(p) else None
 

@@ -60,8 +60,12 @@ class Emitted:
 
 
 class SimRobot:
-    def __init__(self, setup: TrialSetup, params: RobotParams | None = None) -> None:
+    def __init__(
+        self, setup: TrialSetup, params: RobotParams | None = None, fine_log: bool = False
+    ) -> None:
         self.setup = setup
+        # fine_log: keep (t, true pitch, estimated pitch) at every 1 ms step (accuracy studies)
+        self.fine: list[tuple[float, float, float]] | None = [] if fine_log else None
         self.scenario: Scenario = get_scenario(setup.scenario)
         rng = np.random.default_rng(setup.seed)
         self._rng = rng
@@ -325,7 +329,14 @@ class SimRobot:
         while done < BLOCK_STEPS:
             n_to_tel = math.ceil((self._next_telemetry_s - self.t_s) * 1000 - 1e-6)
             n = max(0, min(BLOCK_STEPS - done, n_to_tel))
-            if n > 0:
+            if n > 0 and self.fine is not None:
+                for k in range(n):
+                    K.run(self.x, self.p, self.path.gamma, self.path.kappa, noise[done + k :], 1)
+                    self.fine.append(
+                        (float(self.x[K.T]), math.degrees(self.x[K.TH]), float(self.x[K.KF_ANG]))
+                    )
+                done += n
+            elif n > 0:
                 K.run(self.x, self.p, self.path.gamma, self.path.kappa, noise[done:], n)
                 done += n
             if self.t_s + 1e-9 >= self._next_telemetry_s:

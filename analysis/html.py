@@ -1,0 +1,136 @@
+"""The self-contained HTML report page (`twip-report --html DIR`)."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}
+table{border-collapse:collapse;margin:.5em 0 1.5em}th,td{border:1px solid #ccc;
+padding:.25em .6em;text-align:right}th{background:#f3f3f3}td.l,th.l{text-align:left}
+.bad{color:#b00}.ok{color:#070}.warn{color:#8a5a00;font-size:.9em}
+section.trial{border-top:1px solid #ddd;margin-top:1.5em;padding-top:.5em}
+details summary{cursor:pointer}code{background:#f6f6f6;padding:0 .2em}
+"""
+
+
+def _f(v: Any, nd: int = 2) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return html.escape(str(v))
+
+
+def _pm(m: dict[str, Any], nd: int = 2) -> str:
+    if not m or m.get("mean") is None:
+        return "–"
+    s = f"{m['mean']:.{nd}f}"
+    if m.get("std") is not None:
+        s += f" ± {m['std']:.{nd}f}"
+    return s
+
+
+def condition_table(rep: dict[str, Any]) -> str:
+    rows = []
+    for c in rep["conditions"]:
+        m = c["metrics"]
+        rows.append(
+            "<tr>"
+            f"<td class=l>{html.escape(c['scenario'])}</td><td>{_f(c['payload_g'])}</td>"
+            f"<td class=l>{html.escape(c['controller'])}</td>"
+            f"<td>{c['successes']}/{c['n']}</td><td>{_pm(m['peak_pitch_deg'], 1)}</td>"
+            f"<td>{_pm(m['recovery_s'])}</td><td>{_pm(m['recovery_from_peak_s'])}</td>"
+            f"<td>{_pm(m['pwm_loaded_increase_pct'], 1)}</td>"
+            f"<td>{_pm(m['pwm_asymmetry_pct'], 1)}</td><td>{_pm(m['path_error_mean_cm'])}</td>"
+            "</tr>"
+        )
+    return (
+        "<table><tr><th class=l>scenario</th><th>payload g</th><th class=l>controller</th>"
+        "<th>success</th><th>peak pitch °</th><th>recovery s</th><th>from peak s</th>"
+        "<th>PWM increase %</th><th>PWM asymmetry %</th><th>path error cm</th></tr>"
+        + "".join(rows)
+        + "</table>"
+    )
+
+
+def comparison_table(rep: dict[str, Any]) -> str:
+    if not rep["comparisons"]:
+        return "<p>No (scenario, payload) has both lqr and pid trials.</p>"
+    rows = "".join(
+        f"<tr><td class=l>{html.escape(c['scenario'])}</td><td>{_f(c['payload_g'])}</td>"
+        f"<td>{_f(c['lqr_mean'])}</td><td>{_f(c['pid_mean'])}</td>"
+        f"<td>{_f(c['ratio_pid_over_lqr'])}</td><td>{_f(c['welch_p'], 4)}</td>"
+        f"<td>{c['lqr_n']} / {c['pid_n']}</td><td>{c['lqr_successes']} / {c['pid_successes']}"
+        "</td></tr>"
+        for c in rep["comparisons"]
+    )
+    return (
+        "<table><tr><th class=l>scenario</th><th>payload g</th><th>LQR recovery s</th>"
+        "<th>PID recovery s</th><th>PID/LQR</th><th>Welch p</th><th>n LQR / PID</th>"
+        "<th>successes LQR / PID</th></tr>" + rows + "</table>"
+    )
+
+
+def trial_section(e: dict[str, Any], plots: dict[str, str] | None, idx: int) -> str:
+    name = html.escape(Path(e["file"]).name)
+    ok = e.get("success")
+    cls = "ok" if ok else "bad"
+    head = (
+        f"<section class=trial id=t{idx}><h3>{name} <span class={cls}>"
+        f"{'success' if ok else 'not a success'}</span></h3>"
+        f"<p>{html.escape(str(e.get('scenario')))}, {_f(e.get('payload_g'))} g "
+        f"({html.escape(str(e.get('payload_side')))}), {html.escape(str(e.get('controller')))}, "
+        f"trial {_f(e.get('trial_index'))}. Peak {_f(e['peak_pitch_deg'], 1)}° at "
+        f"{_f(e['peak_time_s'])} s; recovery {_f(e['recovery_s'])} s from onset, "
+        f"{_f(e['recovery_from_peak_s'])} s from the peak; telemetry "
+        f"{_f(e['telemetry_rate_hz'], 1)} Hz, {_f(e['lost_frames'])} lost.</p>"
+    )
+    notes = e.get("notes")
+    if notes:
+        head += f"<p>Notes: {html.escape(str(notes))}</p>"
+    warns = "".join(f"<li>{html.escape(w)}</li>" for w in e.get("warnings", []))
+    if warns:
+        head += f"<ul class=warn>{warns}</ul>"
+    body = "".join((plots or {}).values())
+    return head + body + "</section>"
+
+
+def render(rep: dict[str, Any], plots: dict[str, dict[str, str]], out_dir: Path) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    params = "".join(
+        f"<tr><td class=l><code>--{k.replace('_', '-')}</code></td><td>{v}</td></tr>"
+        for k, v in rep["parameters"].items()
+    )
+    index = "".join(
+        f"<li><a href='#t{i}'>{html.escape(Path(e['file']).name)}</a></li>"
+        for i, e in enumerate(rep["trials"])
+    )
+    errors = "".join(
+        f"<li><code>{html.escape(e['file'])}</code>: {html.escape(e['error'])}</li>"
+        for e in rep["errors"]
+    )
+    sections = "".join(
+        trial_section(e, plots.get(e["file"]), i) for i, e in enumerate(rep["trials"])
+    )
+    page = f"""<!doctype html><html><head><meta charset=utf-8>
+<title>twip report: {len(rep["trials"])} trials</title><style>{_CSS}</style></head><body>
+<h1>Trial report</h1>
+<p>{len(rep["trials"])} trials analysed, {len(rep["errors"])} could not be.
+Times are robot time in seconds from each trial's first telemetry sample.</p>
+<h2>Conditions</h2>{condition_table(rep)}
+<h2>LQR vs PID: recovery time from onset</h2>{comparison_table(rep)}
+{"<h2>Files that could not be analysed</h2><ul class=bad>" + errors + "</ul>" if errors else ""}
+<details><summary>Metric parameters used</summary><table>{params}</table></details>
+<details><summary>Trials</summary><ul>{index}</ul></details>
+<h2>Trials</h2>{sections}
+<script type="application/json" id="report">{html.escape(json.dumps(rep))}</script>
+</body></html>"""
+    path = out_dir / "index.html"
+    path.write_text(page)
+    return path

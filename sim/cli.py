@@ -15,6 +15,7 @@ from sim.scenarios import SCENARIOS
 EPILOG = """\
 examples:
   twip-sim serve --scenario speed_bump --payload-g 20     prints the pty path to record
+  twip-sim serve --tcp 7000                               record with --port socket://127.0.0.1:7000
   twip-record --port /dev/pts/5 --scenario speed_bump --payload-g 20
   twip-sim matrix --out trials/ --trials 5 --seed 1
 """
@@ -41,6 +42,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     s = sub.add_parser("serve", help="run the robot in real time on a pseudo-terminal")
     _trial_args(s)
     s.add_argument("--link", type=Path, help="also make this symlink to the pty (stable path)")
+    s.add_argument(
+        "--tcp",
+        type=int,
+        metavar="PORT",
+        help="serve the link on 127.0.0.1:PORT instead of a pty (0: any free port)",
+    )
     s.add_argument("--duration", type=float, help="seconds to run (default: until stopped)")
     s.add_argument(
         "--no-script",
@@ -74,7 +81,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def serve(a: argparse.Namespace) -> int:
-    from sim.live import LiveSim, PtyEndpoint
+    from sim.live import LiveSim, PtyEndpoint, TcpEndpoint
     from sim.robot import SimRobot, TrialSetup
 
     setup = TrialSetup(
@@ -90,7 +97,9 @@ def serve(a: argparse.Namespace) -> int:
         script=not a.no_script,
     )
     robot = SimRobot(setup)
-    endpoint = PtyEndpoint(a.link)
+    endpoint: PtyEndpoint | TcpEndpoint = (
+        TcpEndpoint(a.tcp) if a.tcp is not None else PtyEndpoint(a.link)
+    )
     log = open(a.sent_log, "w") if a.sent_log else None
     sim = LiveSim(
         robot,

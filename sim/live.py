@@ -53,13 +53,66 @@ class PtyEndpoint:
                     self.symlink.unlink()
 
 
+class TcpEndpoint:
+    """The robot's link as a TCP server on 127.0.0.1 (`twip-sim serve --tcp PORT`).
+
+    One client at a time (as one Bluetooth host at a time); a new client
+    replaces the old. `master` is the connected socket's fd, or -1.
+    """
+
+    def __init__(self, port: int, host: str = "127.0.0.1") -> None:
+        import socket
+
+        self._srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._srv.bind((host, port))
+        self._srv.listen(1)
+        self._srv.settimeout(0.2)
+        self.host, self.tcp_port = self._srv.getsockname()[:2]
+        self._conn: socket.socket | None = None
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._accept, name="twip-sim-tcp", daemon=True)
+        self._thread.start()
+
+    def _accept(self) -> None:
+
+        while not self._closed.is_set():
+            try:
+                conn, _ = self._srv.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            conn.setblocking(False)
+            old, self._conn = self._conn, conn
+            if old is not None:
+                old.close()
+
+    @property
+    def master(self) -> int:
+        c = self._conn
+        return c.fileno() if c is not None else -1
+
+    @property
+    def port(self) -> str:
+        return f"socket://{self.host}:{self.tcp_port}"
+
+    def close(self) -> None:
+        self._closed.set()
+        with contextlib.suppress(OSError):
+            self._srv.close()
+        if self._conn is not None:
+            with contextlib.suppress(OSError):
+                self._conn.close()
+
+
 class LiveSim:
     """Runs a `SimRobot` against the wall clock, writing its bytes to a pty."""
 
     def __init__(
         self,
         robot: SimRobot,
-        endpoint: PtyEndpoint,
+        endpoint: PtyEndpoint | TcpEndpoint,
         sent_log: IO[str] | None = None,
         corrupt_fraction: float = 0.0,
         noise_fraction: float = 0.0,
@@ -105,23 +158,30 @@ class LiveSim:
     # ------------------------------------------------------------------ loop
     def _write(self, data: bytes) -> None:
         view = memoryview(data)
+        fd = self.endpoint.master
+        if fd < 0:  # no client connected: the bytes fall on the floor
+            self.bytes_dropped += len(view)
+            return
         while view:
             try:
-                n = os.write(self.endpoint.master, view)
+                n = os.write(fd, view)
             except BlockingIOError:
                 # nobody is reading and the pty buffer is full: bytes fall on the floor
                 self.bytes_dropped += len(view)
                 return
             except OSError as e:
-                if e.errno in (errno.EIO, errno.EBADF):
+                if e.errno in (errno.EIO, errno.EBADF, errno.EPIPE, errno.ECONNRESET):
                     self.bytes_dropped += len(view)
                     return
                 raise
             view = view[n:]
 
     def _read_commands(self) -> None:
+        fd = self.endpoint.master
+        if fd < 0:
+            return
         try:
-            data = os.read(self.endpoint.master, 256)
+            data = os.read(fd, 256)
         except (BlockingIOError, OSError):
             return
         for b in data:

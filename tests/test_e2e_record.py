@@ -247,3 +247,122 @@ def test_record_in_process_sim(tmp_path: Path, env: dict[str, str]) -> None:
     assert schemas[contract.SIM_TRUTH.name] == "twip.SimTruth"
     assert len(truth) > 90 * 6  # 100 Hz
     assert any(e["kind"] == "disturbance" for e in msgs[contract.TRIAL_EVENT.name])
+
+
+def test_record_over_a_socket_url(tmp_path: Path, env: dict[str, str]) -> None:
+    sim, port = start_sim(tmp_path, env, "--tcp", "0", "--scenario", "flat")
+    assert port.startswith("socket://127.0.0.1:")
+    try:
+        rec = subprocess.run(
+            [*cli("twip-record"), "--port", port, "--out", str(tmp_path), "--duration", "3"],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=60,
+        )
+    finally:
+        sim.send_signal(signal.SIGINT)
+        _, err = sim.communicate(timeout=10)
+    assert rec.returncode == 0, rec.stderr
+    (path,) = tmp_path.glob("*.mcap")
+    msgs, _, _ = read_file(path)
+    assert len(msgs[contract.TELEMETRY.name]) > 50
+    assert "commands received: " in err and err.rstrip().endswith("S")
+
+
+def test_csv_mode_over_a_socket(tmp_path: Path, env: dict[str, str]) -> None:
+    import socket
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+
+    def robot() -> None:
+        conn, _ = srv.accept()
+        conn.sendall(b"MPU6050 ready\r\n")
+        for i in range(60):
+            conn.sendall(f"{i * 40},{0.1 * i:.2f},{i},{-i}\r\n".encode())
+            time.sleep(0.01)
+        conn.recv(16)
+        conn.close()
+
+    th = threading.Thread(target=robot, daemon=True)
+    th.start()
+    rec = subprocess.run(
+        [
+            *cli("twip-record"),
+            "--port",
+            f"socket://127.0.0.1:{port}",
+            "--format",
+            "csv",
+            "--columns",
+            "t_ms,pitch_deg,pwm_l,pwm_r",
+            "--out",
+            str(tmp_path),
+            "--duration",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+    th.join(5)
+    srv.close()
+    assert rec.returncode == 0, rec.stderr
+    (path,) = tmp_path.glob("*.mcap")
+    msgs, _, _ = read_file(path)
+    tel = msgs[contract.TELEMETRY.name]
+    assert len(tel) == 60 and tel[10]["pitch_deg"] == 1.0 and tel[10]["pwm_right"] == -10
+    assert all(t["checked"] is False for t in tel)
+    assert msgs[contract.ROBOT_TEXT.name][0]["text"] == "MPU6050 ready"
+
+
+def test_live_status_line_on_a_tty(tmp_path: Path, env: dict[str, str]) -> None:
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    rec = subprocess.Popen(
+        [
+            *cli("twip-record"),
+            "--port",
+            "sim",
+            "--out",
+            str(tmp_path),
+            "--duration",
+            "3",
+            "--seed",
+            "1",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=slave,
+        env=env,
+    )
+    os.close(slave)
+    seen = b""
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    rec.wait(timeout=20)
+    os.close(master)
+    text = seen.decode(errors="replace")
+    assert "REC" in text and "telemetry" in text and "Hz" in text and "KiB" in text
+    assert "\r" in text  # one line, rewritten in place
+    # and without a TTY the recorder is quiet but for its summary
+    quiet = subprocess.run(
+        [*cli("twip-record"), "--port", "sim", "--out", str(tmp_path), "--duration", "1"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+    assert "REC" not in quiet.stderr and quiet.returncode == 0

@@ -8,6 +8,8 @@ import sys
 import threading
 from pathlib import Path
 
+from ccu.camera import CameraError
+from ccu.planner import MissionError
 from recorder.session import LinkError, RecordOptions, record
 from recorder.writer import WriteError
 
@@ -75,9 +77,37 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     ap.add_argument("--seed", type=int, help="--port sim: random seed of the simulated trial")
     ap.add_argument(
-        "--camera", default="none", help="camera source: none (only 'none' in this version)"
+        "--camera",
+        default="none",
+        help="overhead camera: none, sim (with --port sim), or what cv2.VideoCapture "
+        "opens: a device index, a video file, a URL (http://127.0.0.1:P/stream.mjpg)",
     )
-    ap.add_argument("--mission", type=Path, help="mission file for the CCU (not in this version)")
+    ap.add_argument(
+        "--mission",
+        type=Path,
+        help="mission file (TOML or JSON, docs/ccu.md): the CCU drives the robot "
+        "through its waypoints",
+    )
+    ap.add_argument(
+        "--arena-cm",
+        type=float,
+        nargs=2,
+        default=(244.0, 244.0),
+        metavar=("W", "H"),
+        help="arena size between corner-marker centres",
+    )
+    ap.add_argument("--marker-size-cm", type=float, default=11.0, help="robot marker side (11)")
+    ap.add_argument("--robot-marker-id", type=int, default=0)
+    ap.add_argument(
+        "--marker-height-cm",
+        type=float,
+        help="correct the pose for the marker's height above the floor and the "
+        "logged pitch (straight-down camera; sim: on)",
+    )
+    ap.add_argument("--camera-height-cm", type=float, default=250.0)
+    ap.add_argument(
+        "--px-per-cm", type=float, help="image scale when the corner markers are not in view"
+    )
     ap.add_argument("--rerun", help="live Rerun view (not in this version)")
     ap.add_argument("--quiet", action="store_true", help="no live status line")
     return ap.parse_args(argv)
@@ -85,12 +115,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
-    if a.camera != "none" or a.mission is not None or a.rerun is not None:
-        print(
-            "twip-record: --camera, --mission and --rerun are not available in this version "
-            "(telemetry only; use --camera none)",
-            file=sys.stderr,
-        )
+    if a.rerun is not None:
+        print("twip-record: --rerun is not available in this version", file=sys.stderr)
+        return 2
+    if a.mission is not None and a.camera == "none":
+        print("twip-record: --mission needs a camera (--camera SRC or sim)", file=sys.stderr)
         return 2
     if a.duration is not None and a.duration <= 0:
         print("twip-record: --duration must be positive", file=sys.stderr)
@@ -123,6 +152,15 @@ def main(argv: list[str] | None = None) -> int:
         seed=a.seed,
         file=a.file,
         status=False if a.quiet else None,
+        camera=a.camera,
+        mission=a.mission,
+        arena_w_cm=a.arena_cm[0],
+        arena_h_cm=a.arena_cm[1],
+        marker_size_cm=a.marker_size_cm,
+        robot_marker_id=a.robot_marker_id,
+        camera_height_cm=a.camera_height_cm,
+        marker_height_cm=a.marker_height_cm,
+        px_per_cm=a.px_per_cm,
     )
     stop = threading.Event()
 
@@ -133,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     try:
         res = record(opts, stop)
-    except LinkError as e:
+    except (LinkError, CameraError, MissionError) as e:
         print(f"twip-record: {e}", file=sys.stderr)
         return 2
     except WriteError as e:
@@ -143,6 +181,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"twip-record: {e}", file=sys.stderr)
         return 2
     ln = res.link
+    if res.ccu is not None:
+        st = res.ccu
+        med = sorted(st.process_ms)[len(st.process_ms) // 2] if st.process_ms else 0.0
+        print(
+            f"camera: {st.frames} frames processed, robot seen in {st.robot_seen}, "
+            f"median {med:.1f} ms per frame, {len(st.commands)} commands, "
+            f"{st.failsafe_stops} failsafe stops",
+            file=sys.stderr,
+        )
     print(
         f"{res.path}  [{res.status}] {res.reason}; {res.telemetry} telemetry frames, "
         f"{ln['bad_checksum']} bad checksum, {ln['malformed']} malformed, "

@@ -55,6 +55,7 @@ class LiveState:
 
     telemetry: int = 0
     last_pitch_deg: float | None = None
+    last_telemetry_ns: int | None = None  # host time of the last telemetry frame
     tipped: bool = False
     events: list[str] = field(default_factory=list)
 
@@ -86,6 +87,7 @@ class TrialRecorder:
                 self.writer.write(contract.TELEMETRY.name, telemetry_message(f), host_ns, pub)
                 self.state.telemetry += 1
                 self.state.last_pitch_deg = f.pitch_deg
+                self.state.last_telemetry_ns = host_ns
             elif isinstance(f, RobotEvent):
                 msg = {"t_robot_ms": f.t_ms, "seq": f.seq, "code": f.code, "text": f.text}
                 self.writer.write(contract.ROBOT_EVENT.name, msg, host_ns, pub)

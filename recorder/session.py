@@ -52,6 +52,15 @@ class RecordOptions:
     file: Path | None = None
     status: bool | None = None  # None: only on a TTY
     extra_metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    camera: str = "none"  # none, sim, or what cv2.VideoCapture opens
+    mission: Path | None = None
+    arena_w_cm: float = 244.0
+    arena_h_cm: float = 244.0
+    marker_size_cm: float = 11.0
+    robot_marker_id: int = 0
+    camera_height_cm: float = 250.0
+    marker_height_cm: float | None = None  # enables the marker height/lean correction
+    px_per_cm: float | None = None
 
 
 @dataclass
@@ -62,6 +71,7 @@ class RecordResult:
     telemetry: int
     link: dict[str, int]
     commands_sent: list[str]
+    ccu: Any = None  # CcuStats when a camera ran
 
 
 def next_trial_index(out: Path, scenario: str, payload_g: float, controller: str) -> int:
@@ -144,6 +154,13 @@ def record(
     port = opts.port
     duration = opts.duration
     sim_meta: dict[str, str] | None = None
+    sim_robot: Any = None
+    mission = _mission(opts)
+    if opts.camera == "sim" and port != "sim":
+        raise ValueError(
+            "--camera sim needs --port sim; for a separate simulator use "
+            "'twip-sim serve --camera-port P' and '--camera http://127.0.0.1:P/stream.mjpg'"
+        )
     if port == "sim":
         from sim.live import LiveSim, PtyEndpoint
         from sim.robot import SimRobot, TrialSetup
@@ -158,17 +175,21 @@ def record(
         )
         robot = SimRobot(setup)
         sim_meta = robot.metadata()
+        sim_robot = robot
         endpoint = PtyEndpoint()
         truth = queue.Queue()
         live = LiveSim(robot, endpoint, truth=truth)
         port = endpoint.path
-        if duration is None:
+        if duration is None and mission is None:
             duration = robot.scenario.duration_s
+    source = _camera_source(opts, sim_robot, mission)
     try:
         link = open_link(port, opts.baud)
     except LinkError:
         if live is not None:
             live.endpoint.close()
+        if source is not None:
+            source.close()
         raise
     decoder = Decoder(strict=opts.strict) if opts.fmt == "twip" else CsvDecoder(opts.columns)
     opts.out.mkdir(parents=True, exist_ok=True)
@@ -190,6 +211,9 @@ def record(
     rec = TrialRecorder(writer, decoder)
     status_line = _Status(log, log.isatty() if opts.status is None else opts.status)
     commands: list[str] = []
+    link_lock = threading.Lock()
+    ccu: Any = None
+    max_s = sim_robot.scenario.duration_s if (sim_robot is not None and mission) else None
     status, reason = "ok", "trial complete"
     t0 = time.monotonic()
     now_ns = time.time_ns()
@@ -202,7 +226,21 @@ def record(
         rec.trial_event("start", f"recording {opts.port} at {opts.baud} bit/s", now_ns)
         if live is not None:
             live.start()
+        if source is not None:
+            ccu = _start_ccu(opts, source, rec, link, link_lock, commands, mission)
         while True:
+            if ccu is not None:
+                if ccu.complete.is_set():
+                    reason = "mission complete"
+                    break
+                if ccu.error is not None:
+                    raise ccu.error
+                if source is not None and source.finished and ccu.stats.frames:
+                    reason = "camera video ended"
+                    break
+                if max_s is not None and time.monotonic() - t0 >= max_s:
+                    status, reason = "aborted", f"mission not complete after {max_s:g} s"
+                    break
             if stop.is_set():
                 if duration is not None and time.monotonic() - t0 < duration:
                     reason = "stopped by the operator before the set duration"
@@ -215,7 +253,7 @@ def record(
             try:
                 n = link.in_waiting
                 data = link.read(n if n > 0 else 1)
-            except (serial.SerialException, OSError) as e:
+            except (serial.SerialException, OSError, TypeError) as e:
                 status, reason = "aborted", f"link lost: {e}"
                 rec.connected = False
                 break
@@ -229,6 +267,7 @@ def record(
             status_line.update(rec, t0)
     except WriteError as e:
         status, reason = "aborted", str(e)
+        _stop_ccu(ccu, source)
         _send_stop(link, commands)
         status_line.done()
         link.close()
@@ -242,8 +281,10 @@ def record(
         raise
     finally:
         if not writer.closed:
+            _stop_ccu(ccu, source)
             now_ns = time.time_ns()
-            sent = _send_stop(link, commands)
+            with link_lock:
+                sent = _send_stop(link, commands)
             try:
                 if sent:
                     rec.command("S", "operator", f"recorder stopping: {reason}", now_ns)
@@ -260,8 +301,99 @@ def record(
                     live.stop()
                     live.endpoint.close()
     return RecordResult(
-        path, status, reason, rec.state.telemetry, rec.decoder.stats.as_dict(), commands
+        path,
+        status,
+        reason,
+        rec.state.telemetry,
+        rec.decoder.stats.as_dict(),
+        commands,
+        ccu.stats if ccu is not None else None,
     )
+
+
+def _mission(opts: RecordOptions) -> Any:
+    from ccu.planner import NAVIGATION, Mission
+
+    if opts.mission is not None:
+        return Mission.load(opts.mission)
+    if opts.scenario == "navigation" and opts.port == "sim" and opts.camera != "none":
+        return NAVIGATION
+    return None
+
+
+def _camera_source(opts: RecordOptions, sim_robot: Any, mission: Any) -> Any:
+    if opts.camera == "none":
+        return None
+    from ccu.camera import CvSource, RenderSource
+
+    if opts.camera == "sim":
+        from sim.camera import OverheadCamera, Placement, Scene, robot_renderer
+
+        pl = Placement()
+        targets: dict[int, tuple[float, float, float]] = {}
+        if mission is not None and mission.start_cm is not None:
+            pl = Placement(
+                mission.start_cm[0], mission.start_cm[1], mission.start_heading_deg or 0.0
+            )
+        if mission is not None and mission.payload_marker_id is not None:
+            wp = next((w for w in mission.waypoints if "grip" in w.actions), None)
+            if wp is not None:
+                # the payload lies just beyond the pick-up waypoint
+                targets[mission.payload_marker_id] = (wp.x_cm, wp.y_cm - 14.0, 6.0)
+        cam = OverheadCamera(scene=Scene(targets=targets, robot_marker_cm=opts.marker_size_cm))
+        opts.marker_height_cm = opts.marker_height_cm or cam.scene.robot_marker_height_cm
+        return RenderSource(robot_renderer(sim_robot, cam, pl))
+    return CvSource(opts.camera)
+
+
+def _start_ccu(
+    opts: RecordOptions,
+    source: Any,
+    rec: TrialRecorder,
+    link: serial.SerialBase,
+    lock: threading.Lock,
+    commands: list[str],
+    mission: Any,
+) -> Any:
+    from ccu.runner import Ccu, CcuConfig
+
+    def send(cmd: str) -> bool:
+        with lock:
+            try:
+                link.write(cmd.encode())
+            except (serial.SerialException, OSError):
+                return False
+        commands.append(cmd)
+        return True
+
+    def link_ok() -> bool:
+        last = rec.state.last_telemetry_ns
+        return last is not None and time.time_ns() - last < 500_000_000
+
+    hc = None
+    if opts.marker_height_cm:
+        hc = (-1.0, -1.0, opts.camera_height_cm)  # centre: the frame's own
+    cfg = CcuConfig(
+        opts.arena_w_cm,
+        opts.arena_h_cm,
+        opts.marker_size_cm,
+        opts.robot_marker_id,
+        hc,
+        opts.marker_height_cm or 25.0,
+        px_per_cm=opts.px_per_cm,
+    )
+    ccu = Ccu(
+        source, rec, send, cfg, mission, pitch=lambda: rec.state.last_pitch_deg, link_ok=link_ok
+    )
+    ccu.start()
+    return ccu
+
+
+def _stop_ccu(ccu: Any, source: Any) -> None:
+    if ccu is not None:
+        ccu.stop()
+    if source is not None:
+        source.close()
 
 
 def _send_stop(link: serial.SerialBase, commands: list[str]) -> bool:

@@ -50,6 +50,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     s.add_argument("--duration", type=float, help="seconds to run (default: until stopped)")
     s.add_argument(
+        "--camera-port",
+        type=int,
+        metavar="P",
+        help="serve the overhead camera as MJPEG on http://127.0.0.1:P/stream.mjpg "
+        "(0: any free port)",
+    )
+    s.add_argument(
         "--no-script",
         action="store_true",
         help="do not drive the scenario's operator script (leave it to the CCU)",
@@ -117,7 +124,19 @@ def serve(a: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    mjpeg = None
+    if a.camera_port is not None:
+        from ccu.planner import NAVIGATION
+        from sim.camera import OverheadCamera, Placement, robot_renderer
+        from sim.mjpeg import MjpegServer
+
+        pl = Placement()
+        if a.scenario == "navigation" and NAVIGATION.start_cm:
+            pl = Placement(*NAVIGATION.start_cm, NAVIGATION.start_heading_deg or 0.0)
+        mjpeg = MjpegServer(robot_renderer(robot, OverheadCamera(seed=a.seed), pl), a.camera_port)
     print(f"twip-sim: robot on {endpoint.port}", flush=True)
+    if mjpeg is not None:
+        print(f"twip-sim: camera on {mjpeg.url}", flush=True)
     print(
         f"twip-sim: {a.scenario}, {a.controller}, {a.payload_g:g} g, seed {a.seed}, "
         f"{a.baud} bit/s; Ctrl-C to stop",
@@ -128,6 +147,8 @@ def serve(a: argparse.Namespace) -> int:
         sim.run(a.duration)
     finally:
         endpoint.close()
+        if mjpeg is not None:
+            mjpeg.close()
         if log:
             log.close()
     print(

@@ -281,6 +281,7 @@ def test_csv_mode_over_a_socket(tmp_path: Path, env: dict[str, str]) -> None:
 
     def robot() -> None:
         conn, _ = srv.accept()
+        time.sleep(0.3)  # pyserial's socket:// flushes its input just after connecting
         conn.sendall(b"MPU6050 ready\r\n")
         for i in range(60):
             conn.sendall(f"{i * 40},{0.1 * i:.2f},{i},{-i}\r\n".encode())

@@ -1,0 +1,202 @@
+"""Camera frame sources behind one small interface: `get(timeout) -> FrameItem | None`.
+
+- A live source (a device index, a URL) is read by a grabber thread that keeps
+  only the newest frame, so the CCU always works on the latest view; frames
+  it never got to are counted in `dropped`.
+- A video file is played at its own frame rate and every frame is handed on,
+  in order, none dropped (a recorded video can be re-run through the CCU).
+- The simulated camera renders the simulator's true pose at 30 fps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+class CameraError(Exception):
+    """A camera source that cannot be opened."""
+
+
+@dataclass
+class FrameItem:
+    capture_ns: int
+    index: int
+    image: np.ndarray | None = None  # BGR
+    jpeg: bytes | None = None
+
+
+class LatestSlot:
+    """Holds only the newest item; a put over an unread item counts a drop."""
+
+    def __init__(self) -> None:
+        self._item: FrameItem | None = None
+        self._cond = threading.Condition()
+        self.closed = False
+        self.dropped = 0
+
+    def put(self, item: FrameItem) -> None:
+        with self._cond:
+            if self._item is not None:
+                self.dropped += 1
+            self._item = item
+            self._cond.notify()
+
+    def get(self, timeout: float) -> FrameItem | None:
+        with self._cond:
+            if self._item is None and not self.closed:
+                self._cond.wait(timeout)
+            item, self._item = self._item, None
+            return item
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+
+class FrameSource:
+    frames = 0
+    kind = "camera"
+
+    def get(self, timeout: float) -> FrameItem | None:
+        raise NotImplementedError
+
+    @property
+    def dropped(self) -> int:
+        return 0
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        """Stop producing frames."""
+
+
+class CvSource(FrameSource):
+    """Anything `cv2.VideoCapture` opens: a device index, a file, a URL."""
+
+    def __init__(self, src: str) -> None:
+        self.src = src
+        self.is_file = Path(src).is_file()
+        target: int | str = int(src) if src.isdigit() else src
+        self._cap = cv2.VideoCapture(target)
+        if not self._cap.isOpened():
+            raise CameraError(f"cannot open camera {src}")
+        self.fps = float(self._cap.get(cv2.CAP_PROP_FPS)) or 30.0
+        if not 1.0 <= self.fps <= 240.0:
+            self.fps = 30.0
+        self.kind = "file" if self.is_file else "live"
+        self._stop = threading.Event()
+        self._done = threading.Event()
+        self._slot = LatestSlot()
+        self._queue: queue.Queue[FrameItem | None] = queue.Queue(maxsize=8)
+        self._thread = threading.Thread(target=self._run, name="twip-camera", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        i = 0
+        try:
+            while not self._stop.is_set():
+                if self.is_file:
+                    wait = t0 + i / self.fps - time.monotonic()
+                    if wait > 0:
+                        time.sleep(wait)
+                ok, frame = self._cap.read()
+                now = time.time_ns()
+                if not ok:
+                    if self.is_file:
+                        break
+                    time.sleep(0.01)
+                    continue
+                item = FrameItem(now, i, image=frame)
+                i += 1
+                self.frames = i
+                if self.is_file:
+                    while not self._stop.is_set():  # every frame, in order
+                        try:
+                            self._queue.put(item, timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+                else:
+                    self._slot.put(item)
+        finally:
+            self._done.set()
+            self._cap.release()
+            self._slot.close()
+            with contextlib.suppress(queue.Full):
+                self._queue.put_nowait(None)
+
+    def get(self, timeout: float) -> FrameItem | None:
+        if self.is_file:
+            try:
+                return self._queue.get(timeout=timeout)
+            except queue.Empty:
+                return None
+        return self._slot.get(timeout)
+
+    @property
+    def dropped(self) -> int:
+        return self._slot.dropped
+
+    @property
+    def finished(self) -> bool:
+        return self._done.is_set() and (not self.is_file or self._queue.empty())
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=3)
+
+
+class RenderSource(FrameSource):
+    """Frames from a renderer function at a fixed rate (the simulated camera)."""
+
+    kind = "sim"
+
+    def __init__(self, render: Callable[[], tuple[np.ndarray, bytes]], fps: float = 30.0) -> None:
+        self._render = render
+        self.fps = fps
+        self._slot = LatestSlot()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="twip-simcam", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        i = 0
+        while not self._stop.is_set():
+            wait = t0 + i / self.fps - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            now = time.time_ns()
+            image, jpeg = self._render()
+            self._slot.put(FrameItem(now, i, image=image, jpeg=jpeg))
+            i += 1
+            self.frames = i
+        self._slot.close()
+
+    def get(self, timeout: float) -> FrameItem | None:
+        return self._slot.get(timeout)
+
+    @property
+    def dropped(self) -> int:
+        return self._slot.dropped
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=3)
+
+
+def open_source(src: str) -> FrameSource:
+    return CvSource(src)

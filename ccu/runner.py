@@ -78,6 +78,7 @@ class CcuStats:
     latency_ms: list[float] = field(default_factory=list)  # capture -> command written
     failsafe_stops: int = 0
     commands: list[str] = field(default_factory=list)
+    dropped: int = 0  # frames the source had to replace before the CCU took them
 
 
 class Ccu:
@@ -139,6 +140,7 @@ class Ccu:
                 elif self.source.finished:
                     break
                 self._check_failsafe()
+                self.stats.dropped = self.source.dropped
         except BaseException as e:  # reported by the recorder
             self.error = e
 

@@ -13,6 +13,8 @@ Record layouts are those of the MCAP specification (little-endian).
 
 from __future__ import annotations
 
+import contextlib
+import mmap
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -48,6 +50,8 @@ class ChannelInfo:
     topic: str
     message_encoding: str
     schema_name: str = ""
+    schema_id: int = 0
+    metadata: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -87,9 +91,10 @@ def _map(buf: bytes | memoryview, off: int) -> tuple[dict[str, str], int]:
 class _Records:
     """Handles the records found at top level or inside chunks."""
 
-    def __init__(self, scan: Scan, want: Callable[[str], bool]) -> None:
+    def __init__(self, scan: Scan, want: Callable[[str], bool], sink: Sink | None = None) -> None:
         self.scan = scan
         self.want = want
+        self.sink = sink
         self.keep: set[int] = set()
 
     def schema(self, buf: memoryview, off: int) -> None:
@@ -103,8 +108,9 @@ class _Records:
         cid, sid = struct.unpack_from("<HH", buf, off)
         topic, o = _str(buf, off + 4)
         enc, o = _str(buf, o)
+        meta, _ = _map(buf, o)
         sname = self.scan.schemas.get(sid, ("", "", b""))[0]
-        self.scan.channels[cid] = ChannelInfo(cid, topic, enc, sname)
+        self.scan.channels[cid] = ChannelInfo(cid, topic, enc, sname, sid, meta)
         self.scan.counts.setdefault(cid, 0)
         if self.want(topic):
             self.keep.add(cid)
@@ -130,9 +136,12 @@ class _Records:
                 cid, _seq, lt, pt = _MSG.unpack_from(buf, body)
                 counts[cid] = counts.get(cid, 0) + 1
                 if cid in keep:
-                    scan.log[cid].append(lt)
-                    scan.pub[cid].append(pt)
-                    scan.data[cid].append(bytes(buf[body + 22 : nxt]))
+                    if self.sink is not None:
+                        self.sink(cid, lt, pt, buf[body + 22 : nxt])
+                    else:
+                        scan.log[cid].append(lt)
+                        scan.pub[cid].append(pt)
+                        scan.data[cid].append(bytes(buf[body + 22 : nxt]))
             elif op == OP_CHUNK and top:
                 self.chunk(buf, body, nxt)
             elif op == OP_CHANNEL:
@@ -193,14 +202,23 @@ def _decompress(comp: str, data: memoryview, usize: int, partial: bool = False) 
     raise ValueError(f"unsupported chunk compression {comp!r}")
 
 
-def scan_bytes(buf: bytes, want: Callable[[str], bool] = lambda _t: True) -> Scan:
-    if len(buf) == 0:
-        raise ScanError("empty file")
-    if not buf.startswith(MAGIC):
-        raise ScanError("not an MCAP file (bad magic)")
-    scan = Scan()
-    rec = _Records(scan, want)
+Sink = Callable[[int, int, int, memoryview], None]  # channel id, log, publish, data
+
+
+def scan_bytes(
+    buf: bytes | memoryview,
+    want: Callable[[str], bool] = lambda _t: True,
+    sink: Sink | None = None,
+    scan: Scan | None = None,
+) -> Scan:
+    """Scan an MCAP image. With `sink`, kept messages go to it instead of into the Scan."""
     mv = memoryview(buf)
+    if len(mv) == 0:
+        raise ScanError("empty file")
+    if bytes(mv[: len(MAGIC)]) != MAGIC:
+        raise ScanError("not an MCAP file (bad magic)")
+    scan = scan if scan is not None else Scan()
+    rec = _Records(scan, want, sink)
     try:
         stop = rec.records(mv, len(MAGIC), len(mv), top=True)
     except (struct.error, zstandard.ZstdError, UnicodeDecodeError, ValueError) as e:
@@ -213,7 +231,22 @@ def scan_bytes(buf: bytes, want: Callable[[str], bool] = lambda _t: True) -> Sca
     return scan
 
 
-def scan_file(path: str, want: Callable[[str], bool] = lambda _t: True) -> Scan:
+def scan_file(
+    path: str,
+    want: Callable[[str], bool] = lambda _t: True,
+    sink: Sink | None = None,
+    scan: Scan | None = None,
+) -> Scan:
+    """Scan a file through a memory map: a large camera file is never read into RAM whole."""
     with open(path, "rb") as f:
-        buf = f.read()
-    return scan_bytes(buf, want)
+        try:
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except ValueError:  # empty file: mmap refuses
+            raise ScanError("empty file") from None
+        view = memoryview(mm)
+        try:
+            return scan_bytes(view, want, sink, scan)
+        finally:
+            view.release()
+            with contextlib.suppress(BufferError):
+                mm.close()

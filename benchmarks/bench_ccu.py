@@ -38,8 +38,13 @@ def per_frame() -> dict[str, float]:
     frames = []
     for i in range(300):
         s = i / 300
-        frames.append(cam.render(RobotView(40 + 150 * s, 200 - 130 * s, -45.0 + 20 * np.sin(i / 20),
-                                           3 * np.sin(i / 7)))[0])
+        frames.append(
+            cam.render(
+                RobotView(
+                    40 + 150 * s, 200 - 130 * s, -45.0 + 20 * np.sin(i / 20), 3 * np.sin(i / 7)
+                )
+            )[0]
+        )
     det = Detector()
     calib = calibrate(det.detect(frames[0]), 244, 244)
     plan = Planner(NAVIGATION)
@@ -56,35 +61,46 @@ def per_frame() -> dict[str, float]:
         Detector().detect(f)
         full.append((time.perf_counter() - t1) * 1e3)
     os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
-    med, p95, fmed = statistics.median(ours), float(np.percentile(ours, 95)), statistics.median(full)
-    print(f"ccu: detection + planning per 1280x720 frame on one core: median {med:.2f} ms, "
-          f"p95 {p95:.2f} ms (full-frame detection every frame: median {fmed:.2f} ms); "
-          f"target <= 5 ms [{'ok' if med <= 5 else 'MISSED'}]")
+    med, p95, fmed = (
+        statistics.median(ours),
+        float(np.percentile(ours, 95)),
+        statistics.median(full),
+    )
+    print(
+        f"ccu: detection + planning per 1280x720 frame on one core: median {med:.2f} ms, "
+        f"p95 {p95:.2f} ms (full-frame detection every frame: median {fmed:.2f} ms); "
+        f"target <= 5 ms [{'ok' if med <= 5 else 'MISSED'}]"
+    )
     return {"frame_ms_median": med, "frame_ms_p95": p95, "full_frame_ms_median": fmed}
 
 
 def latency() -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         mission = Path(tmp) / "m.toml"
-        mission.write_text('start_cm = [40.0, 200.0]\nstart_heading_deg = -90.0\n'
-                           '[[waypoints]]\nx_cm = 40.0\ny_cm = 150.0\n'
-                           '[[waypoints]]\nx_cm = 90.0\ny_cm = 150.0\n')
+        mission.write_text(
+            "start_cm = [40.0, 200.0]\nstart_heading_deg = -90.0\n"
+            "[[waypoints]]\nx_cm = 40.0\ny_cm = 150.0\n"
+            "[[waypoints]]\nx_cm = 90.0\ny_cm = 150.0\n"
+        )
         code = (
             "import sys, json; from pathlib import Path; from recorder.session import "
             "RecordOptions, record; r = record(RecordOptions(port='sim', camera='sim', "
             f"scenario='navigation', mission=Path({str(mission)!r}), out=Path({tmp!r}), seed=1, "
-            "status=False)); print(json.dumps({'lat': r.ccu.latency_ms, 'proc': r.ccu.process_ms,"
-            " 'frames': r.ccu.frames, 'dropped': r.ccu.dropped}))"
+            "status=False)); print(json.dumps({'lat': list(r.ccu.latency_ms), "
+            "'proc': list(r.ccu.process_ms), 'frames': r.ccu.frames, 'dropped': r.ccu.dropped}))"
         )
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                             timeout=300)
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+        )
         d = json.loads(out.stdout.strip().splitlines()[-1])
     lat = d["lat"]
     med, p95 = statistics.median(lat), float(np.percentile(lat, 95))
     bound = 1000 / 30 + 10
-    print(f"ccu: frame-to-command latency in the closed loop: median {med:.1f} ms, p95 "
-          f"{p95:.1f} ms over {len(lat)} commands ({d['frames']} frames, {d['dropped']} dropped); "
-          f"target <= {bound:.0f} ms [{'ok' if p95 <= bound else 'MISSED'}]; paper ~65 ms at 15 Hz")
+    print(
+        f"ccu: frame-to-command latency in the closed loop: median {med:.1f} ms, p95 "
+        f"{p95:.1f} ms over {len(lat)} commands ({d['frames']} frames, {d['dropped']} dropped); "
+        f"target <= {bound:.0f} ms [{'ok' if p95 <= bound else 'MISSED'}]; paper ~65 ms at 15 Hz"
+    )
     return {"latency_ms_median": med, "latency_ms_p95": p95}
 
 
@@ -103,15 +119,34 @@ def rss_mib(pid: int) -> float:
 def long_recording(minutes: float = MINUTES) -> dict[str, float]:
     seconds = minutes * 60
     with tempfile.TemporaryDirectory() as tmp:
-        sim = subprocess.Popen([sys.executable, "-m", "sim.cli", "serve", "--camera-port", "0",
-                                "--no-script"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                               text=True)
+        sim = subprocess.Popen(
+            [sys.executable, "-m", "sim.cli", "serve", "--camera-port", "0", "--no-script"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
         assert sim.stdout is not None
         port = sim.stdout.readline().split(" on ", 1)[1].strip()
         url = sim.stdout.readline().split(" on ", 1)[1].strip()
-        rec = subprocess.Popen([sys.executable, "-m", "recorder.cli", "--port", port, "--camera",
-                                url, "--out", tmp, "--quiet", "--duration", str(seconds + 5)],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        rec = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "recorder.cli",
+                "--port",
+                port,
+                "--camera",
+                url,
+                "--out",
+                tmp,
+                "--quiet",
+                "--duration",
+                str(seconds + 5),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         time.sleep(5)
         c0, t0 = cpu_of(rec.pid), time.monotonic()
         rss = []
@@ -133,14 +168,21 @@ def long_recording(minutes: float = MINUTES) -> dict[str, float]:
         recorded = tr.camera_frames
     pct = 100 * (c1 - c0) / (t1 - t0)
     wall = seconds + 5
-    print(f"ccu: {minutes:g}-minute recording at 30 fps (separate sim process, MJPEG over HTTP): "
-          f"{recorded} frames recorded ({recorded / wall:.1f} fps), {dropped} dropped, "
-          f"{frames} processed; telemetry {len(tr.telemetry)} frames, "
-          f"{int(stats['lost_frames'])} lost; recorder CPU {pct:.0f} % of one core; "
-          f"RSS {rss[0]:.0f} -> {rss[-1]:.0f} MiB; file {size:.0f} MiB "
-          f"[{'ok' if dropped == 0 and pct < 100 else 'MISSED'}]")
-    return {"recorded": recorded, "dropped": dropped, "cpu_pct": pct, "rss_start": rss[0],
-            "rss_end": rss[-1]}
+    print(
+        f"ccu: {minutes:g}-minute recording at 30 fps (separate sim process, MJPEG over HTTP): "
+        f"{recorded} frames recorded ({recorded / wall:.1f} fps), {dropped} dropped, "
+        f"{frames} processed; telemetry {len(tr.telemetry)} frames, "
+        f"{int(stats['lost_frames'])} lost; recorder CPU {pct:.0f} % of one core; "
+        f"RSS {rss[0]:.0f} -> {rss[-1]:.0f} MiB; file {size:.0f} MiB "
+        f"[{'ok' if dropped == 0 and pct < 100 else 'MISSED'}]"
+    )
+    return {
+        "recorded": recorded,
+        "dropped": dropped,
+        "cpu_pct": pct,
+        "rss_start": rss[0],
+        "rss_end": rss[-1],
+    }
 
 
 if __name__ == "__main__":

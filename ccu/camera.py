@@ -66,6 +66,7 @@ class LatestSlot:
 class FrameSource:
     frames = 0
     kind = "camera"
+    error: BaseException | None = None  # why the source's thread stopped, if it failed
 
     def get(self, timeout: float) -> FrameItem | None:
         raise NotImplementedError
@@ -131,6 +132,8 @@ class CvSource(FrameSource):
                             continue
                 else:
                     self._slot.put(item)
+        except Exception as e:  # the CCU reports it; the recorder stops the robot
+            self.error = e
         finally:
             self._done.set()
             self._cap.release()
@@ -175,16 +178,20 @@ class RenderSource(FrameSource):
     def _run(self) -> None:
         t0 = time.monotonic()
         i = 0
-        while not self._stop.is_set():
-            wait = t0 + i / self.fps - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-            now = time.time_ns()
-            image, jpeg = self._render()
-            self._slot.put(FrameItem(now, i, image=image, jpeg=jpeg))
-            i += 1
-            self.frames = i
-        self._slot.close()
+        try:
+            while not self._stop.is_set():
+                wait = t0 + i / self.fps - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                now = time.time_ns()
+                image, jpeg = self._render()
+                self._slot.put(FrameItem(now, i, image=image, jpeg=jpeg))
+                i += 1
+                self.frames = i
+        except Exception as e:  # the CCU reports it; the recorder stops the robot
+            self.error = e
+        finally:
+            self._slot.close()
 
     def get(self, timeout: float) -> FrameItem | None:
         return self._slot.get(timeout)

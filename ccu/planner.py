@@ -275,6 +275,7 @@ class Failsafe:
     timeout_s: float = 0.5
     last_seen: float | None = None
     last_frame: float | None = None
+    started: float | None = None  # when watching began (no frame at all is a fault too)
 
     def frame(self, t: float, robot_seen: bool) -> None:
         self.last_frame = t
@@ -282,7 +283,11 @@ class Failsafe:
             self.last_seen = t
 
     def reason(self, t: float) -> str | None:
-        if self.last_frame is not None and t - self.last_frame > self.timeout_s:
+        if self.last_frame is None:
+            if self.started is not None and t - self.started > self.timeout_s:
+                return f"no camera frame for {t - self.started:.2f} s since the start"
+            return None
+        if t - self.last_frame > self.timeout_s:
             return f"no camera frame for {t - self.last_frame:.2f} s"
         if self.last_seen is not None and t - self.last_seen > self.timeout_s:
             return f"robot marker unseen for {t - self.last_seen:.2f} s"

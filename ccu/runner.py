@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -70,14 +71,18 @@ class CcuConfig:
     jpeg_quality: int = 85
 
 
+def _recent(n: int = 50_000) -> deque[float]:
+    return deque(maxlen=n)  # bounded: a long trial keeps the most recent ~28 min at 30 fps
+
+
 @dataclass
 class CcuStats:
     frames: int = 0
     robot_seen: int = 0
-    process_ms: list[float] = field(default_factory=list)
-    latency_ms: list[float] = field(default_factory=list)  # capture -> command written
+    process_ms: deque[float] = field(default_factory=_recent)
+    latency_ms: deque[float] = field(default_factory=_recent)  # capture -> command written
     failsafe_stops: int = 0
-    commands: list[str] = field(default_factory=list)
+    commands: deque[str] = field(default_factory=lambda: deque(maxlen=10_000))
     dropped: int = 0  # frames the source had to replace before the CCU took them
 
 
@@ -132,8 +137,13 @@ class Ccu:
             self._thread.join(timeout=5)
 
     def _run(self) -> None:
+        self.failsafe.started = self.clock()
         try:
             while not self._stop.is_set():
+                if self.source.error is not None:
+                    raise RuntimeError(f"camera failed: {self.source.error!r}") from (
+                        self.source.error
+                    )
                 item = self.source.get(timeout=0.1)
                 if item is not None:
                     self.process(item)

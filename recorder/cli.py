@@ -33,8 +33,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument(
+        "--recover",
+        type=Path,
+        metavar="FILE",
+        help="rewrite an unfinished trial file (recorder killed) as a finished, "
+        "indexed FILE.recovered.mcap, then exit",
+    )
+    ap.add_argument("--output", type=Path, help="with --recover: where to write")
+    ap.add_argument(
         "--port",
-        required=True,
         help="serial device, pyserial URL (socket://, rfc2217://, loop://) or 'sim'",
     )
     ap.add_argument("--baud", type=int, default=9600, help="link speed in bit/s (9600)")
@@ -115,6 +122,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
+    if a.recover is not None:
+        from recorder.recover import RecoverError, recover
+
+        try:
+            r = recover(a.recover, a.output)
+        except RecoverError as e:
+            print(f"twip-record: {e}", file=sys.stderr)
+            return 1
+        state = "was already finished" if r.was_finished else "was unfinished"
+        print(
+            f"twip-record: {r.source} {state}; {r.messages} messages written to {r.output}"
+            f" ({r.salvaged_from_torn_chunk} salvaged from its torn last chunk)",
+            file=sys.stderr,
+        )
+        print(r.output)
+        return 0
+    if a.port is None:
+        print("twip-record: --port is required (or --recover FILE)", file=sys.stderr)
+        return 2
     if a.rerun is not None:
         print("twip-record: --rerun is not available in this version", file=sys.stderr)
         return 2
@@ -133,6 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"twip-record: {e}", file=sys.stderr)
         return 2
+    except Exception as e:
+        print(f"twip-record: recorder error, trial aborted and robot stopped: {e}", file=sys.stderr)
+        return 1
     opts = RecordOptions(
         port=a.port,
         out=a.out,
@@ -180,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"twip-record: {e}", file=sys.stderr)
         return 2
+    except Exception as e:
+        print(f"twip-record: recorder error, trial aborted and robot stopped: {e}", file=sys.stderr)
+        return 1
     ln = res.link
     if res.ccu is not None:
         st = res.ccu

@@ -198,6 +198,12 @@ class Decoder:
         """Forget the `seq` expectation (after a reconnect: no gap is known)."""
         self._last_seq = None
 
+    def reset(self) -> None:
+        """After a reconnect: drop the partial line and the `seq` expectation."""
+        self._buf.clear()
+        self._discarding = False
+        self._last_seq = None
+
     def feed(self, data: bytes) -> list[Frame]:
         self.stats.bytes += len(data)
         out: list[Frame] = []
@@ -381,6 +387,10 @@ class CsvDecoder:
 
     def reset_sequence(self) -> None:
         """Nothing to forget: CSV carries no sequence numbers."""
+
+    def reset(self) -> None:
+        """After a reconnect: drop the partial line."""
+        self._buf.clear()
 
     def feed(self, data: bytes) -> list[Frame]:
         self.stats.bytes += len(data)

@@ -8,6 +8,7 @@ robot in this process behind a real pseudo-terminal. Whatever ends the trial
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import re
@@ -142,6 +143,75 @@ def _metadata(opts: RecordOptions, index: int) -> dict[str, str]:
     }
 
 
+class LinkLost(Exception):
+    """The link dropped (device gone, socket closed)."""
+
+
+class Link:
+    """The serial link, reopened in place after a drop; writes are thread-safe.
+
+    After `seal()` only `S` may be written: once the recorder is stopping, no
+    late CCU command can follow the stop.
+    """
+
+    def __init__(self, port: str, baud: int) -> None:
+        self.port = port
+        self.baud = baud
+        self._lock = threading.Lock()
+        self._ser: serial.SerialBase | None = open_link(port, baud)
+        self._sealed = False
+
+    @property
+    def connected(self) -> bool:
+        return self._ser is not None
+
+    def read(self) -> bytes:
+        ser = self._ser
+        if ser is None:
+            raise LinkLost("not connected")
+        try:
+            n = ser.in_waiting
+            return bytes(ser.read(n if n > 0 else 1))
+        except (serial.SerialException, OSError, TypeError, ValueError) as e:
+            self._drop()
+            raise LinkLost(str(e) or type(e).__name__) from e
+
+    def write(self, data: bytes) -> bool:
+        with self._lock:
+            ser = self._ser
+            if ser is None or (self._sealed and data != b"S"):
+                return False
+            try:
+                ser.write(data)
+                ser.flush()
+                return True
+            except (serial.SerialException, OSError, TypeError, ValueError):
+                return False
+
+    def seal(self) -> None:
+        with self._lock:
+            self._sealed = True
+
+    def reopen(self) -> bool:
+        try:
+            ser = open_link(self.port, self.baud)
+        except LinkError:
+            return False
+        with self._lock:
+            self._ser = ser
+        return True
+
+    def _drop(self) -> None:
+        with self._lock:
+            ser, self._ser = self._ser, None
+        if ser is not None:
+            with contextlib.suppress(Exception):
+                ser.close()
+
+    def close(self) -> None:
+        self._drop()
+
+
 def record(
     opts: RecordOptions,
     stop: threading.Event | None = None,
@@ -173,18 +243,17 @@ def record(
             seed=opts.seed if opts.seed is not None else int(time.time()) % 100000,
             baud=opts.baud,
         )
-        robot = SimRobot(setup)
-        sim_meta = robot.metadata()
-        sim_robot = robot
+        sim_robot = SimRobot(setup)
+        sim_meta = sim_robot.metadata()
         endpoint = PtyEndpoint()
         truth = queue.Queue()
-        live = LiveSim(robot, endpoint, truth=truth)
+        live = LiveSim(sim_robot, endpoint, truth=truth)
         port = endpoint.path
         if duration is None and mission is None:
-            duration = robot.scenario.duration_s
+            duration = sim_robot.scenario.duration_s
     source = _camera_source(opts, sim_robot, mission)
     try:
-        link = open_link(port, opts.baud)
+        link = Link(port, opts.baud)
     except LinkError:
         if live is not None:
             live.endpoint.close()
@@ -207,56 +276,39 @@ def record(
         link.close()
         if live is not None:
             live.endpoint.close()
+        if source is not None:
+            source.close()
         raise
     rec = TrialRecorder(writer, decoder)
     status_line = _Status(log, log.isatty() if opts.status is None else opts.status)
     commands: list[str] = []
-    link_lock = threading.Lock()
     ccu: Any = None
     max_s = sim_robot.scenario.duration_s if (sim_robot is not None and mission) else None
     status, reason = "ok", "trial complete"
+    write_failed = False
     t0 = time.monotonic()
-    now_ns = time.time_ns()
     try:
         writer.metadata(contract.META_TRIAL, _metadata(opts, index))
         if sim_meta is not None:
             writer.metadata(contract.META_SIM, sim_meta)
-        for name, data in opts.extra_metadata.items():
-            writer.metadata(name, data)
-        rec.trial_event("start", f"recording {opts.port} at {opts.baud} bit/s", now_ns)
+        for name, meta in opts.extra_metadata.items():
+            writer.metadata(name, meta)
+        rec.trial_event("start", f"recording {opts.port} at {opts.baud} bit/s", time.time_ns())
         if live is not None:
             live.start()
         if source is not None:
-            ccu = _start_ccu(opts, source, rec, link, link_lock, commands, mission)
+            ccu = _start_ccu(opts, source, rec, link, commands, mission)
         while True:
-            if ccu is not None:
-                if ccu.complete.is_set():
-                    reason = "mission complete"
-                    break
-                if ccu.error is not None:
-                    raise ccu.error
-                if source is not None and source.finished and ccu.stats.frames:
-                    reason = "camera video ended"
-                    break
-                if max_s is not None and time.monotonic() - t0 >= max_s:
-                    status, reason = "aborted", f"mission not complete after {max_s:g} s"
-                    break
-            if stop.is_set():
-                if duration is not None and time.monotonic() - t0 < duration:
-                    reason = "stopped by the operator before the set duration"
-                else:
-                    reason = "stopped by the operator"
-                break
-            if duration is not None and time.monotonic() - t0 >= duration:
-                reason = f"duration {duration:g} s reached"
+            end = _should_end(opts, stop, t0, duration, ccu, source, max_s)
+            if end is not None:
+                status, reason = end
                 break
             try:
-                n = link.in_waiting
-                data = link.read(n if n > 0 else 1)
-            except (serial.SerialException, OSError, TypeError) as e:
-                status, reason = "aborted", f"link lost: {e}"
-                rec.connected = False
-                break
+                data = link.read()
+            except LinkLost as e:
+                if not _reconnect(link, rec, stop, t0, duration, str(e)):
+                    reason = "stopped while the link was down"
+                continue
             now_ns = time.time_ns()
             if data:
                 rec.feed(data, now_ns)
@@ -266,40 +318,30 @@ def record(
                 _drain_truth(rec, truth, live)
             status_line.update(rec, t0)
     except WriteError as e:
-        status, reason = "aborted", str(e)
-        _stop_ccu(ccu, source)
-        _send_stop(link, commands)
-        status_line.done()
-        link.close()
-        if live is not None:
-            live.stop()
-            live.endpoint.close()
-        writer.abandon()
+        status, reason, write_failed = "aborted", str(e), True
         raise
     except BaseException as e:
         status, reason = "aborted", f"recorder error: {e!r}"
         raise
     finally:
-        if not writer.closed:
-            _stop_ccu(ccu, source)
-            now_ns = time.time_ns()
-            with link_lock:
-                sent = _send_stop(link, commands)
-            try:
-                if sent:
-                    rec.command("S", "operator", f"recorder stopping: {reason}", now_ns)
-                # read what is still in flight (the ack of S, last telemetry)
-                _drain_link(link, rec, 0.15)
-                if rec.state.tipped and status == "ok":
-                    status = "fell"
-                rec.finish(time.time_ns(), status, reason)
-            finally:
-                status_line.update(rec, t0, force=True)
-                status_line.done()
-                link.close()
-                if live is not None:
-                    live.stop()
-                    live.endpoint.close()
+        # the robot first: S, then everything else
+        link.seal()
+        sent = _send_stop(link, commands)
+        _stop_ccu(ccu, source)
+        try:
+            if not write_failed:
+                _finish(rec, link, sent, status, reason)
+        finally:
+            if not writer.closed:
+                writer.abandon()
+            status_line.update(rec, t0, force=True)
+            status_line.done()
+            link.close()
+            if live is not None:
+                live.stop()
+                live.endpoint.close()
+    if rec.state.tipped and status == "ok":
+        status = "fell"
     return RecordResult(
         path,
         status,
@@ -309,6 +351,90 @@ def record(
         commands,
         ccu.stats if ccu is not None else None,
     )
+
+
+def _should_end(
+    opts: RecordOptions,
+    stop: threading.Event,
+    t0: float,
+    duration: float | None,
+    ccu: Any,
+    source: Any,
+    max_s: float | None,
+) -> tuple[str, str] | None:
+    el = time.monotonic() - t0
+    if ccu is not None:
+        if ccu.complete.is_set():
+            return "ok", "mission complete"
+        if ccu.error is not None:
+            raise ccu.error
+        if source is not None and source.finished and ccu.stats.frames:
+            return "ok", "camera video ended"
+        if max_s is not None and el >= max_s:
+            return "aborted", f"mission not complete after {max_s:g} s"
+    if stop.is_set():
+        if duration is not None and el < duration:
+            return "ok", "stopped by the operator before the set duration"
+        return "ok", "stopped by the operator"
+    if duration is not None and el >= duration:
+        return "ok", f"duration {duration:g} s reached"
+    return None
+
+
+def _reconnect(
+    link: Link,
+    rec: TrialRecorder,
+    stop: threading.Event,
+    t0: float,
+    duration: float | None,
+    why: str,
+) -> bool:
+    """The link dropped: record the gap, reopen with backoff into the same file."""
+    lost_ns = time.time_ns()
+    lost = time.monotonic()
+    rec.connected = False
+    rec.write_stats(lost_ns)
+    rec.trial_event("note", f"link lost: {why}", lost_ns)
+    backoff = 0.05
+    while not stop.is_set():
+        if duration is not None and time.monotonic() - t0 >= duration:
+            return False
+        if link.reopen():
+            gap = time.monotonic() - lost
+            rec.connected = True
+            rec.reconnects += 1
+            rec.decoder.reset()
+            now = time.time_ns()
+            rec.trial_event(
+                "note", f"link back after {gap:.2f} s (reconnect {rec.reconnects})", now
+            )
+            rec.write_stats(now)
+            return True
+        rec.tick(time.time_ns())  # stats (connected: false) and flushing go on
+        stop.wait(backoff)
+        backoff = min(backoff * 2, 1.0)
+    return False
+
+
+def _finish(rec: TrialRecorder, link: Link, sent: bool, status: str, reason: str) -> None:
+    now_ns = time.time_ns()
+    if sent:
+        rec.command("S", "operator", f"recorder stopping: {reason}", now_ns)
+    # read what is still in flight (the ack of S, last telemetry): best effort only,
+    # the file is finished whatever happens here
+    end = time.monotonic() + 0.15
+    while time.monotonic() < end and link.connected:
+        try:
+            data = link.read()
+            if data:
+                rec.feed(data, time.time_ns())
+        except WriteError:
+            raise
+        except Exception:
+            break
+    if rec.state.tipped and status == "ok":
+        status = "fell"
+    rec.finish(time.time_ns(), status, reason)
 
 
 def _mission(opts: RecordOptions) -> Any:
@@ -342,7 +468,7 @@ def _camera_source(opts: RecordOptions, sim_robot: Any, mission: Any) -> Any:
                 targets[mission.payload_marker_id] = (wp.x_cm, wp.y_cm - 14.0, 6.0)
         cam = OverheadCamera(scene=Scene(targets=targets, robot_marker_cm=opts.marker_size_cm))
         opts.marker_height_cm = opts.marker_height_cm or cam.scene.robot_marker_height_cm
-        return RenderSource(robot_renderer(sim_robot, cam, pl))
+        return RenderSource(robot_renderer(lambda: sim_robot, cam, pl))
     return CvSource(opts.camera)
 
 
@@ -350,21 +476,17 @@ def _start_ccu(
     opts: RecordOptions,
     source: Any,
     rec: TrialRecorder,
-    link: serial.SerialBase,
-    lock: threading.Lock,
+    link: Link,
     commands: list[str],
     mission: Any,
 ) -> Any:
     from ccu.runner import Ccu, CcuConfig
 
     def send(cmd: str) -> bool:
-        with lock:
-            try:
-                link.write(cmd.encode())
-            except (serial.SerialException, OSError):
-                return False
-        commands.append(cmd)
-        return True
+        ok = link.write(cmd.encode())
+        if ok:
+            commands.append(cmd)
+        return ok
 
     def link_ok() -> bool:
         last = rec.state.last_telemetry_ns
@@ -396,26 +518,11 @@ def _stop_ccu(ccu: Any, source: Any) -> None:
         source.close()
 
 
-def _send_stop(link: serial.SerialBase, commands: list[str]) -> bool:
-    try:
-        link.write(b"S")
-        link.flush()
-    except (serial.SerialException, OSError):
-        return False
-    commands.append("S")
-    return True
-
-
-def _drain_link(link: serial.SerialBase, rec: TrialRecorder, seconds: float) -> None:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        try:
-            n = link.in_waiting
-            data = link.read(n if n > 0 else 1)
-        except (serial.SerialException, OSError):
-            return
-        if data:
-            rec.feed(data, time.time_ns())
+def _send_stop(link: Link, commands: list[str]) -> bool:
+    ok = link.write(b"S")
+    if ok:
+        commands.append("S")
+    return ok
 
 
 def _drain_truth(rec: TrialRecorder, truth: queue.Queue[dict[str, float]], live: Any) -> None:

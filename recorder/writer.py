@@ -139,6 +139,17 @@ class TrialWriter:
     def _flush_locked(self) -> None:
         self._guard(self._writer.flush)
         self._chunk_bytes = 0
+        if self._own:
+            self._check_still_there()
+
+    def _check_still_there(self) -> None:
+        """Writes to a deleted file succeed and go nowhere: notice, and say so."""
+        try:
+            same = os.stat(self.path).st_ino == os.fstat(self._stream.fileno()).st_ino
+        except OSError:
+            same = False
+        if not same:
+            raise WriteError(f"{self.path} was removed or replaced while recording")
 
     def size_bytes(self) -> int:
         try:

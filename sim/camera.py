@@ -236,13 +236,13 @@ def view_of(x_m: float, y_m: float, yaw_rad: float, pitch_rad: float, pl: Placem
 
 
 def robot_renderer(
-    robot: object, camera: OverheadCamera, pl: Placement
+    get_robot: Callable[[], object], camera: OverheadCamera, pl: Placement
 ) -> Callable[[], tuple[np.ndarray, bytes]]:
     """A render function for `ccu.camera.RenderSource` from a live `SimRobot`."""
     from sim import kernel as K
 
     def render() -> tuple[np.ndarray, bytes]:
-        x = robot.x  # type: ignore[attr-defined]
+        x = get_robot().x  # type: ignore[attr-defined]
         frame, _ = camera.render(
             view_of(float(x[K.X_M]), float(x[K.Y_M]), float(x[K.PSI]), float(x[K.TH]), pl)
         )

@@ -124,6 +124,7 @@ def serve(a: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGUSR1, lambda _s, _f: sim.reboot())  # a robot reboot, for tests
     mjpeg = None
     if a.camera_port is not None:
         from ccu.planner import NAVIGATION
@@ -133,7 +134,9 @@ def serve(a: argparse.Namespace) -> int:
         pl = Placement()
         if a.scenario == "navigation" and NAVIGATION.start_cm:
             pl = Placement(*NAVIGATION.start_cm, NAVIGATION.start_heading_deg or 0.0)
-        mjpeg = MjpegServer(robot_renderer(robot, OverheadCamera(seed=a.seed), pl), a.camera_port)
+        mjpeg = MjpegServer(
+            robot_renderer(lambda: sim.robot, OverheadCamera(seed=a.seed), pl), a.camera_port
+        )
     print(f"twip-sim: robot on {endpoint.port}", flush=True)
     if mjpeg is not None:
         print(f"twip-sim: camera on {mjpeg.url}", flush=True)
@@ -152,8 +155,8 @@ def serve(a: argparse.Namespace) -> int:
         if log:
             log.close()
     print(
-        f"twip-sim: stopped at t = {robot.t_s:.1f} s; commands received: "
-        f"{''.join(sim.commands) or '-'}",
+        f"twip-sim: stopped at t = {sim.robot.t_s:.1f} s after {sim.reboots} reboots; "
+        f"commands received: {''.join(sim.commands) or '-'}",
         file=sys.stderr,
     )
     return 0

@@ -132,6 +132,12 @@ class LiveSim:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.epoch_ns = time.time_ns()  # wall time of sim t = 0
+        self._reboot = threading.Event()
+        self.reboots = 0
+
+    def reboot(self) -> None:
+        """Power-cycle the simulated robot: millis() and seq restart, BOOT is sent."""
+        self._reboot.set()
 
     # ------------------------------------------------------------------ faults
     def _maybe_corrupt(self, frame: bytes) -> tuple[bytes, bool]:
@@ -195,6 +201,14 @@ class LiveSim:
         self.epoch_ns = time.time_ns()
         try:
             while not self.stop_event.is_set():
+                if self._reboot.is_set():
+                    self._reboot.clear()
+                    from dataclasses import replace
+
+                    self.robot = SimRobot(replace(self.robot.setup, t0_ms=0, script=False))
+                    self.reboots += 1
+                    start = time.monotonic()
+                    self.epoch_ns = time.time_ns()
                 elapsed = time.monotonic() - start
                 if duration_s is not None and elapsed >= duration_s:
                     break
@@ -212,6 +226,9 @@ class LiveSim:
                 else:
                     self.robot.truth.clear()
                 time.sleep(0.002)
+            # bytes already in the robot's receive buffer are still obeyed
+            time.sleep(0.05)
+            self._read_commands()
         except BaseException as e:  # reported by the owner of the thread
             self.error = e
             raise

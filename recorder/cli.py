@@ -218,8 +218,8 @@ def main(argv: list[str] | None = None) -> int:
         med = sorted(st.process_ms)[len(st.process_ms) // 2] if st.process_ms else 0.0
         print(
             f"camera: {st.frames} frames processed, robot seen in {st.robot_seen}, "
-            f"median {med:.1f} ms per frame, {len(st.commands)} commands, "
-            f"{st.failsafe_stops} failsafe stops",
+            f"median {med:.1f} ms per frame, {st.dropped} dropped, {len(st.commands)} "
+            f"commands, {st.failsafe_stops} failsafe stops",
             file=sys.stderr,
         )
     print(

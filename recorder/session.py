@@ -412,7 +412,7 @@ def _reconnect(
             return True
         rec.tick(time.time_ns())  # stats (connected: false) and flushing go on
         stop.wait(backoff)
-        backoff = min(backoff * 2, 1.0)
+        backoff = min(backoff * 2, 0.25)  # opening a missing device is cheap
     return False
 
 

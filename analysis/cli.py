@@ -45,6 +45,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--json", dest="json_out", help="write the JSON report to PATH ('-': stdout)")
     ap.add_argument("--csv", dest="csv_out", type=Path, help="one row per trial")
     ap.add_argument(
+        "--rerun",
+        dest="rerun_out",
+        type=Path,
+        metavar="OUT",
+        help="also convert the files to Rerun recordings: OUT.rrd for one file, "
+        "else OUT/<trial>.rrd each",
+    )
+    ap.add_argument(
         "--html",
         dest="html_out",
         type=Path,
@@ -332,6 +340,16 @@ def main(argv: list[str] | None = None) -> int:
             Path(a.json_out).write_text(blob + "\n")
     if a.csv_out:
         write_csv(rep, a.csv_out)
+    if a.rerun_out:
+        from analysis.rerun_export import export
+
+        good = [Path(t["file"]) for t in rep["trials"]]
+        for src, dst, n in export(good, a.rerun_out):
+            print(
+                f"twip-report: {src.name} -> {dst} ({n['telemetry']} telemetry samples, "
+                f"{n['frames']} frames)",
+                file=sys.stderr,
+            )
     if a.html_out:
         from analysis.html import render
 

@@ -1,8 +1,10 @@
 """Camera frame sources behind one small interface: `get(timeout) -> FrameItem | None`.
 
-- A live source (a device index, a URL) is read by a grabber thread that keeps
-  only the newest frame, so the CCU always works on the latest view; frames
-  it never got to are counted in `dropped`.
+- A live source (a device index, a URL) is read by a grabber thread into a
+  short buffer; the CCU takes all pending frames at once, records and detects
+  each in order and plans on the newest, so the planner always acts on the
+  latest view and no frame is lost to a brief stall (only a CCU more than
+  8 frames behind drops the oldest, counted in `dropped`).
 - A video file is played at its own frame rate and every frame is handed on,
   in order, none dropped (a recorded video can be re-run through the CCU).
 - The simulated camera renders the simulator's true pose at 30 fps.
@@ -14,6 +16,7 @@ import contextlib
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,28 +37,37 @@ class FrameItem:
     jpeg: bytes | None = None
 
 
-class LatestSlot:
-    """Holds only the newest item; a put over an unread item counts a drop."""
+class FrameBuffer:
+    """The frames the CCU has not taken yet, oldest first, at most `depth`.
 
-    def __init__(self) -> None:
-        self._item: FrameItem | None = None
+    The CCU takes them all at once (`get_batch`): it records and detects every
+    one in order and plans on the newest, so a hiccup longer than a frame
+    interval costs no frame. Only a CCU more than `depth` frames behind drops
+    (the oldest), and counts it.
+    """
+
+    def __init__(self, depth: int = 8) -> None:
+        self._items: deque[FrameItem] = deque()
+        self._depth = depth
         self._cond = threading.Condition()
         self.closed = False
         self.dropped = 0
 
     def put(self, item: FrameItem) -> None:
         with self._cond:
-            if self._item is not None:
+            if len(self._items) >= self._depth:
+                self._items.popleft()
                 self.dropped += 1
-            self._item = item
+            self._items.append(item)
             self._cond.notify()
 
-    def get(self, timeout: float) -> FrameItem | None:
+    def get_batch(self, timeout: float) -> list[FrameItem]:
         with self._cond:
-            if self._item is None and not self.closed:
+            if not self._items and not self.closed:
                 self._cond.wait(timeout)
-            item, self._item = self._item, None
-            return item
+            out = list(self._items)
+            self._items.clear()
+            return out
 
     def close(self) -> None:
         with self._cond:
@@ -68,8 +80,18 @@ class FrameSource:
     kind = "camera"
     error: BaseException | None = None  # why the source's thread stopped, if it failed
 
-    def get(self, timeout: float) -> FrameItem | None:
+    def start(self) -> None:
+        """Begin producing frames (the CCU calls this when it is ready to take them)."""
+
+    def get_batch(self, timeout: float) -> list[FrameItem]:
+        """Every frame not yet taken, oldest first (waits up to `timeout` for one)."""
         raise NotImplementedError
+
+    def get(self, timeout: float) -> FrameItem | None:
+        """The next frame in order, one at a time."""
+        if not getattr(self, "_held", None):
+            self._held = self.get_batch(timeout)
+        return self._held.pop(0) if self._held else None
 
     @property
     def dropped(self) -> int:
@@ -99,10 +121,15 @@ class CvSource(FrameSource):
         self.kind = "file" if self.is_file else "live"
         self._stop = threading.Event()
         self._done = threading.Event()
-        self._slot = LatestSlot()
+        self._slot = FrameBuffer()
         self._queue: queue.Queue[FrameItem | None] = queue.Queue(maxsize=8)
         self._thread = threading.Thread(target=self._run, name="twip-camera", daemon=True)
-        self._thread.start()
+        self._started = False
+
+    def start(self) -> None:
+        if not self._started:
+            self._started = True
+            self._thread.start()
 
     def _run(self) -> None:
         t0 = time.monotonic()
@@ -141,13 +168,15 @@ class CvSource(FrameSource):
             with contextlib.suppress(queue.Full):
                 self._queue.put_nowait(None)
 
-    def get(self, timeout: float) -> FrameItem | None:
+    def get_batch(self, timeout: float) -> list[FrameItem]:
+        self.start()
         if self.is_file:
             try:
-                return self._queue.get(timeout=timeout)
+                item = self._queue.get(timeout=timeout)
             except queue.Empty:
-                return None
-        return self._slot.get(timeout)
+                return []
+            return [item] if item is not None else []
+        return self._slot.get_batch(timeout)
 
     @property
     def dropped(self) -> int:
@@ -159,7 +188,10 @@ class CvSource(FrameSource):
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=3)
+        if self._started:
+            self._thread.join(timeout=3)
+        else:
+            self._cap.release()
 
 
 class RenderSource(FrameSource):
@@ -170,10 +202,15 @@ class RenderSource(FrameSource):
     def __init__(self, render: Callable[[], tuple[np.ndarray, bytes]], fps: float = 30.0) -> None:
         self._render = render
         self.fps = fps
-        self._slot = LatestSlot()
+        self._slot = FrameBuffer()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="twip-simcam", daemon=True)
-        self._thread.start()
+        self._started = False
+
+    def start(self) -> None:
+        if not self._started:
+            self._started = True
+            self._thread.start()
 
     def _run(self) -> None:
         t0 = time.monotonic()
@@ -183,6 +220,9 @@ class RenderSource(FrameSource):
                 wait = t0 + i / self.fps - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
+                elif wait < -1.0 / self.fps:
+                    # late (the process was busy): like a real camera, no backlog burst
+                    t0 = time.monotonic() - i / self.fps
                 now = time.time_ns()
                 image, jpeg = self._render()
                 self._slot.put(FrameItem(now, i, image=image, jpeg=jpeg))
@@ -193,8 +233,9 @@ class RenderSource(FrameSource):
         finally:
             self._slot.close()
 
-    def get(self, timeout: float) -> FrameItem | None:
-        return self._slot.get(timeout)
+    def get_batch(self, timeout: float) -> list[FrameItem]:
+        self.start()
+        return self._slot.get_batch(timeout)
 
     @property
     def dropped(self) -> int:
@@ -202,7 +243,8 @@ class RenderSource(FrameSource):
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=3)
+        if self._started:
+            self._thread.join(timeout=3)
 
 
 def open_source(src: str) -> FrameSource:

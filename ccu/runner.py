@@ -71,8 +71,8 @@ class CcuConfig:
     jpeg_quality: int = 85
 
 
-def _recent(n: int = 50_000) -> deque[float]:
-    return deque(maxlen=n)  # bounded: a long trial keeps the most recent ~28 min at 30 fps
+def _recent(n: int = 9_000) -> deque[float]:
+    return deque(maxlen=n)  # bounded: a long trial keeps the most recent 5 min at 30 fps
 
 
 @dataclass
@@ -128,6 +128,7 @@ class Ccu:
 
     # ------------------------------------------------------------------ loop
     def start(self) -> None:
+        self.source.start()
         self._thread = threading.Thread(target=self._run, name="twip-ccu", daemon=True)
         self._thread.start()
 
@@ -144,10 +145,10 @@ class Ccu:
                     raise RuntimeError(f"camera failed: {self.source.error!r}") from (
                         self.source.error
                     )
-                item = self.source.get(timeout=0.1)
-                if item is not None:
-                    self.process(item)
-                elif self.source.finished:
+                batch = self.source.get_batch(timeout=0.1)
+                for i, item in enumerate(batch):
+                    self.process(item, plan=i == len(batch) - 1)
+                if not batch and self.source.finished:
                     break
                 self._check_failsafe()
                 self.stats.dropped = self.source.dropped
@@ -155,7 +156,8 @@ class Ccu:
             self.error = e
 
     # ------------------------------------------------------------------ per frame
-    def process(self, item: FrameItem) -> None:
+    def process(self, item: FrameItem, plan: bool = True) -> None:
+        """Record and detect one frame; with `plan`, also decide (the newest frame only)."""
         t_start = time.perf_counter()
         ns = item.capture_ns
         w = self.rec.writer
@@ -176,6 +178,7 @@ class Ccu:
                     contract.META_ARENA,
                     self.calib.metadata(self.cfg.marker_size_cm, self.cfg.robot_marker_id),
                 )
+                self._show_plan()
         else:
             markers = self.detector.track(image)
         pitch = self.pitch() if self.cfg.use_pitch and self.cfg.height_correction else None
@@ -189,7 +192,7 @@ class Ccu:
         self.failsafe.frame(now, pose is not None)
         self.stats.frames += 1
         decision_ms = None
-        if self.planner is not None and pose is not None and pose.x_cm is not None:
+        if plan and self.planner is not None and pose is not None and pose.x_cm is not None:
             if self.link_ok():
                 d = self.planner.step(now, pose.x_cm, pose.y_cm or 0.0, pose.heading_deg)
                 w.write(
@@ -242,6 +245,25 @@ class Ccu:
                 msg["x_cm"] = round(pose.x_cm, 3)
                 msg["y_cm"] = round(pose.y_cm or 0.0, 3)
             w.write(contract.POSE.name, msg, ns, ns)
+        if self.rec.view is not None:
+            self.rec.view.frame(
+                ns,
+                jpeg,
+                [m.as_dict() for m in markers],
+                (pose.x_px, pose.y_px) if pose is not None else None,
+            )
+
+    def _show_plan(self) -> None:
+        """The ideal trajectory in image px, for the live view."""
+        if self.rec.view is None or self.mission is None or self.calib is None:
+            return
+        if self.calib.homography is None:
+            return
+        pts = [list(self.mission.start_cm)] if self.mission.start_cm else []
+        pts += [[wp.x_cm, wp.y_cm] for wp in self.mission.waypoints]
+        inv = np.linalg.inv(self.calib.homography)
+        q = np.c_[np.array(pts, dtype=float), np.ones(len(pts))] @ inv.T
+        self.rec.view.ideal(q[:, :2] / q[:, 2:3])
 
     def _command(self, cmd: str, source: str, reason: str) -> bool:
         if not self.gate.offer(cmd, self.clock()):

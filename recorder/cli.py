@@ -115,7 +115,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument(
         "--px-per-cm", type=float, help="image scale when the corner markers are not in view"
     )
-    ap.add_argument("--rerun", help="live Rerun view (not in this version)")
+    ap.add_argument(
+        "--rerun",
+        metavar="spawn|serve|PATH.rrd",
+        help="live Rerun view: spawn a viewer, serve gRPC for one to connect, "
+        "write an .rrd file, or a rerun+http:// URL (the view can drop updates, "
+        "the trial file never does)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no live status line")
     return ap.parse_args(argv)
 
@@ -140,9 +146,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.port is None:
         print("twip-record: --port is required (or --recover FILE)", file=sys.stderr)
-        return 2
-    if a.rerun is not None:
-        print("twip-record: --rerun is not available in this version", file=sys.stderr)
         return 2
     if a.mission is not None and a.camera == "none":
         print("twip-record: --mission needs a camera (--camera SRC or sim)", file=sys.stderr)
@@ -189,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         robot_marker_id=a.robot_marker_id,
         camera_height_cm=a.camera_height_cm,
         marker_height_cm=a.marker_height_cm,
+        rerun=a.rerun,
         px_per_cm=a.px_per_cm,
     )
     stop = threading.Event()

@@ -56,6 +56,7 @@ class ClockEstimator:
         self.residual_ms = 0.0
         self.samples = 0
         self.reboots = 0
+        self.last_robot_ms: int | None = None  # unwrapped, of the latest sample
 
     def unwrap(self, t_ms: int) -> tuple[int, bool]:
         """Unwrapped robot ms for a raw `t_ms`, and whether this sample is a reboot."""
@@ -73,6 +74,7 @@ class ClockEstimator:
     def observe(self, t_ms: int, host_ns: int) -> int:
         """Take one (robot millis, host receive time) pair; return the sample's host time."""
         robot_ms, rebooted = self.unwrap(t_ms)
+        self.last_robot_ms = robot_ms
         if rebooted:
             self.reboots += 1
             self._bins.clear()
@@ -100,6 +102,12 @@ class ClockEstimator:
         """Host time of a robot time (of the current boot) under the current estimate."""
         off = self.offset_ns if self.offset_ns is not None else 0
         return int(off + (1.0 + self.drift) * robot_ns)
+
+    def to_robot_ms(self, host_ns: int) -> float | None:
+        """Robot ms (current boot, unwrapped) at a host time, under the current estimate."""
+        if self.offset_ns is None:
+            return None
+        return (host_ns - self.offset_ns) / (1.0 + self.drift) / 1e6
 
     def _fit(self) -> None:
         pts = self._bins

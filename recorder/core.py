@@ -66,8 +66,13 @@ class TrialRecorder:
         writer: TrialWriter,
         decoder: Decoder | CsvDecoder,
         clock: ClockEstimator | None = None,
+        view: Any = None,
     ) -> None:
         self.writer = writer
+        self.view = view  # a recorder.live_view.LiveView, fed after the file is written
+        self._first_robot_ms: int | None = None
+        if view is not None:
+            view.robot_s = self.robot_s
         self.decoder = decoder
         self.clock = clock or ClockEstimator()
         self.state = LiveState()
@@ -88,10 +93,18 @@ class TrialRecorder:
                 self.state.telemetry += 1
                 self.state.last_pitch_deg = f.pitch_deg
                 self.state.last_telemetry_ns = host_ns
+                if self.view is not None:
+                    ms = self.clock.last_robot_ms or 0
+                    if self._first_robot_ms is None:
+                        self._first_robot_ms = ms
+                    t = (ms - self._first_robot_ms) / 1000.0
+                    self.view.telemetry(t, f.pitch_deg, f.pwm_left, f.pwm_right)
             elif isinstance(f, RobotEvent):
                 msg = {"t_robot_ms": f.t_ms, "seq": f.seq, "code": f.code, "text": f.text}
                 self.writer.write(contract.ROBOT_EVENT.name, msg, host_ns, pub)
                 self.state.events.append(f.code)
+                if self.view is not None:
+                    self.view.text("events", pub, f"{f.code}: {f.text}")
                 kind = EVENT_TO_TRIAL_KIND.get(f.code)
                 if kind is not None:
                     if kind == "tip_over":
@@ -102,6 +115,13 @@ class TrialRecorder:
                 msg = {"t_robot_ms": f.t_ms, "seq": f.seq, "command": f.command}
                 self.writer.write(contract.COMMAND_ACK.name, msg, host_ns, pub)
         self.tick(host_ns)
+
+    def robot_s(self, host_ns: int) -> float | None:
+        """Seconds on the robot's clock since the first telemetry sample, for a host time."""
+        ms = self.clock.to_robot_ms(host_ns)
+        if ms is None or self._first_robot_ms is None:
+            return None
+        return (ms - self._first_robot_ms) / 1000.0
 
     def tick(self, host_ns: int) -> None:
         """Periodic records: link stats twice a second, clock sync once a second; flushing."""
@@ -137,10 +157,18 @@ class TrialRecorder:
         if t_robot_ms is not None:
             msg["t_robot_ms"] = t_robot_ms
         self.writer.write(contract.TRIAL_EVENT.name, msg, host_ns, publish_ns or host_ns)
+        if self.view is not None:
+            self.view.text(
+                "events",
+                publish_ns or host_ns,
+                f"{kind}: {text}" + (f" [{status}]" if status else ""),
+            )
 
     def command(self, command: str, source: str, reason: str, host_ns: int) -> None:
         msg = {"command": command, "source": source, "reason": reason}
         self.writer.write(contract.COMMAND.name, msg, host_ns, host_ns)
+        if self.view is not None:
+            self.view.text("commands", host_ns, f"{command} ({source}): {reason}")
 
     def finish(self, host_ns: int, status: str, text: str) -> None:
         self.write_stats(host_ns)

@@ -62,6 +62,7 @@ class RecordOptions:
     camera_height_cm: float = 250.0
     marker_height_cm: float | None = None  # enables the marker height/lean correction
     px_per_cm: float | None = None
+    rerun: str | None = None  # live Rerun view: spawn, serve, PATH.rrd or a rerun+http URL
 
 
 @dataclass
@@ -279,7 +280,7 @@ def record(
         if source is not None:
             source.close()
         raise
-    rec = TrialRecorder(writer, decoder)
+    rec = TrialRecorder(writer, decoder, view=_live_view(opts.rerun, path, log))
     status_line = _Status(log, log.isatty() if opts.status is None else opts.status)
     commands: list[str] = []
     ccu: Any = None
@@ -336,6 +337,14 @@ def record(
                 writer.abandon()
             status_line.update(rec, t0, force=True)
             status_line.done()
+            if rec.view is not None:
+                rec.view.close()
+                if rec.view.dropped:
+                    print(
+                        f"twip-record: Rerun view: {rec.view.dropped} updates dropped "
+                        "(the viewer was slow); the trial file has everything",
+                        file=log,
+                    )
             link.close()
             if live is not None:
                 live.stop()
@@ -435,6 +444,21 @@ def _finish(rec: TrialRecorder, link: Link, sent: bool, status: str, reason: str
     if rec.state.tipped and status == "ok":
         status = "fell"
     rec.finish(time.time_ns(), status, reason)
+
+
+def _live_view(target: str | None, path: Path, log: IO[str]) -> Any:
+    if not target:
+        return None
+    try:
+        from recorder.live_view import LiveView
+
+        view = LiveView(target, recording_id=path.stem)
+    except Exception as e:
+        print(f"twip-record: Rerun view unavailable ({e}); recording without it", file=log)
+        return None
+    if view.url:
+        print(f"twip-record: Rerun view at {view.url}", file=log)
+    return view
 
 
 def _mission(opts: RecordOptions) -> Any:

@@ -24,6 +24,7 @@ def test_layout_topics_and_fields_exist() -> None:
         assert topic in contract.JSON_TOPICS, topic
         if field:
             assert field in contract.JSON_TOPICS[topic].schema["properties"], p
+
     # every panel in the layout tree is configured
     def leaves(node: object) -> list[str]:
         if isinstance(node, str):

@@ -4,7 +4,7 @@ Each marker is drawn at its true printed size (the black square's side) with
 half a cell of white quiet zone and its id and role printed under it, on A4 pages at the
 chosen DPI. Print at 100 % ("actual size"), and check one marker with a ruler.
 
-    twip-markers --out markers/                     # robot 0 (11 cm), corners 46-49 (15 cm), targets 1-5 (10 cm)
+    twip-markers --out markers/      # robot 0 (11 cm), corners 46-49 (15 cm), targets 1-5 (10 cm)
     twip-markers --out markers/ --targets 1-12 --target-cm 8
 """
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from ccu.planner import NAVIGATION, Planner
 from ccu.vision import Detector, calibrate, robot_pose
+from recorder import contract
 from sim.camera import OverheadCamera, RobotView
 
 MINUTES = float(os.environ.get("BENCH_MINUTES", "10"))
@@ -163,8 +164,8 @@ def long_recording(minutes: float = MINUTES) -> dict[str, float]:
         size = path.stat().st_size / 2**20
         from analysis import load_trial
 
-        tr = load_trial(path, {"/robot/telemetry", "/link/stats"})
-        stats = tr.df("/link/stats").iloc[-1]
+        tr = load_trial(path, {contract.TELEMETRY.name, contract.LINK_STATS.name})
+        stats = tr.df(contract.LINK_STATS.name).iloc[-1]
         recorded = tr.camera_frames
     pct = 100 * (c1 - c0) / (t1 - t0)
     wall = seconds + 5

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from analysis import load_trial
+from recorder import contract
 
 from .conftest import SAMPLES, cli
 
@@ -146,7 +147,7 @@ def test_absent_viewer_changes_nothing(tmp_path: Path, env: dict[str, str]) -> N
     assert (
         tr.finished and 22 < tr.telemetry["t_s"].iloc[-1] / 4 * 25 / 4 * 4 / 25 * 25 < 27
     ) or len(tr.telemetry) > 90
-    assert int(tr.df("/link/stats")["lost_frames"].iloc[-1]) == 0
+    assert int(tr.df(contract.LINK_STATS.name)["lost_frames"].iloc[-1]) == 0
     assert tr.camera_frames > 100
     assert wall < 4 + 20
 
@@ -179,6 +180,6 @@ def test_stalled_viewer_changes_nothing(tmp_path: Path, env: dict[str, str]) -> 
         srv.close()
     tr = load_trial(path)
     assert tr.finished and len(tr.telemetry) > 90
-    assert int(tr.df("/link/stats")["lost_frames"].iloc[-1]) == 0
+    assert int(tr.df(contract.LINK_STATS.name)["lost_frames"].iloc[-1]) == 0
     assert tr.camera_frames > 100
     assert wall < 4 + 20

@@ -105,7 +105,38 @@ class FrameSource:
         """Stop producing frames."""
 
 
-class CvSource(FrameSource):
+class _ThreadedSource(FrameSource):
+    """A source whose frames come from its own thread, started with the CCU."""
+
+    def __init__(self, name: str) -> None:
+        self._slot = FrameBuffer()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._started = False
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def start(self) -> None:
+        if not self._started:
+            self._started = True
+            self._thread.start()
+
+    def get_batch(self, timeout: float) -> list[FrameItem]:
+        self.start()
+        return self._slot.get_batch(timeout)
+
+    @property
+    def dropped(self) -> int:
+        return self._slot.dropped
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._started:
+            self._thread.join(timeout=3)
+
+
+class CvSource(_ThreadedSource):
     """Anything `cv2.VideoCapture` opens: a device index, a file, a URL."""
 
     def __init__(self, src: str) -> None:
@@ -119,17 +150,9 @@ class CvSource(FrameSource):
         if not 1.0 <= self.fps <= 240.0:
             self.fps = 30.0
         self.kind = "file" if self.is_file else "live"
-        self._stop = threading.Event()
         self._done = threading.Event()
-        self._slot = FrameBuffer()
         self._queue: queue.Queue[FrameItem | None] = queue.Queue(maxsize=8)
-        self._thread = threading.Thread(target=self._run, name="twip-camera", daemon=True)
-        self._started = False
-
-    def start(self) -> None:
-        if not self._started:
-            self._started = True
-            self._thread.start()
+        super().__init__("twip-camera")
 
     def _run(self) -> None:
         t0 = time.monotonic()
@@ -169,32 +192,27 @@ class CvSource(FrameSource):
                 self._queue.put_nowait(None)
 
     def get_batch(self, timeout: float) -> list[FrameItem]:
+        if not self.is_file:
+            return super().get_batch(timeout)
         self.start()
-        if self.is_file:
-            try:
-                item = self._queue.get(timeout=timeout)
-            except queue.Empty:
-                return []
-            return [item] if item is not None else []
-        return self._slot.get_batch(timeout)
-
-    @property
-    def dropped(self) -> int:
-        return self._slot.dropped
+        try:
+            item = self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return []
+        return [item] if item is not None else []
 
     @property
     def finished(self) -> bool:
         return self._done.is_set() and (not self.is_file or self._queue.empty())
 
     def close(self) -> None:
-        self._stop.set()
-        if self._started:
-            self._thread.join(timeout=3)
-        else:
+        started = self._started
+        super().close()
+        if not started:
             self._cap.release()
 
 
-class RenderSource(FrameSource):
+class RenderSource(_ThreadedSource):
     """Frames from a renderer function at a fixed rate (the simulated camera)."""
 
     kind = "sim"
@@ -202,15 +220,7 @@ class RenderSource(FrameSource):
     def __init__(self, render: Callable[[], tuple[np.ndarray, bytes]], fps: float = 30.0) -> None:
         self._render = render
         self.fps = fps
-        self._slot = FrameBuffer()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="twip-simcam", daemon=True)
-        self._started = False
-
-    def start(self) -> None:
-        if not self._started:
-            self._started = True
-            self._thread.start()
+        super().__init__("twip-simcam")
 
     def _run(self) -> None:
         t0 = time.monotonic()
@@ -232,19 +242,6 @@ class RenderSource(FrameSource):
             self.error = e
         finally:
             self._slot.close()
-
-    def get_batch(self, timeout: float) -> list[FrameItem]:
-        self.start()
-        return self._slot.get_batch(timeout)
-
-    @property
-    def dropped(self) -> int:
-        return self._slot.dropped
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._started:
-            self._thread.join(timeout=3)
 
 
 def open_source(src: str) -> FrameSource:

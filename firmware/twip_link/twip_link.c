@@ -93,16 +93,22 @@ static void head(twip_link_t *link, out_t *o, char kind, uint32_t t_ms) {
     put_u32(o, link->seq);
 }
 
+/* "$T,t,seq,pitch,pwm_l,pwm_r": the fields every telemetry frame has */
+static void telemetry_fields(twip_link_t *link, out_t *o, uint32_t t_ms, int32_t pitch_centideg,
+                             int16_t pwm_left, int16_t pwm_right) {
+    head(link, o, 'T', t_ms);
+    put_c(o, ',');
+    put_fixed(o, pitch_centideg, 2);
+    put_c(o, ',');
+    put_i32(o, pwm_left);
+    put_c(o, ',');
+    put_i32(o, pwm_right);
+}
+
 size_t twip_telemetry(twip_link_t *link, char *buf, uint32_t t_ms, int32_t pitch_centideg,
                       int16_t pwm_left, int16_t pwm_right) {
     out_t o = {buf, 0, 0};
-    head(link, &o, 'T', t_ms);
-    put_c(&o, ',');
-    put_fixed(&o, pitch_centideg, 2);
-    put_c(&o, ',');
-    put_i32(&o, pwm_left);
-    put_c(&o, ',');
-    put_i32(&o, pwm_right);
+    telemetry_fields(link, &o, t_ms, pitch_centideg, pwm_left, pwm_right);
     return finish(link, &o);
 }
 
@@ -110,13 +116,7 @@ size_t twip_telemetry_ext(twip_link_t *link, char *buf, uint32_t t_ms, int32_t p
                           int16_t pwm_left, int16_t pwm_right, int32_t rate_decidps,
                           int32_t enc_left, int32_t enc_right) {
     out_t o = {buf, 0, 0};
-    head(link, &o, 'T', t_ms);
-    put_c(&o, ',');
-    put_fixed(&o, pitch_centideg, 2);
-    put_c(&o, ',');
-    put_i32(&o, pwm_left);
-    put_c(&o, ',');
-    put_i32(&o, pwm_right);
+    telemetry_fields(link, &o, t_ms, pitch_centideg, pwm_left, pwm_right);
     put_c(&o, ',');
     put_fixed(&o, rate_decidps, 1);
     put_c(&o, ',');

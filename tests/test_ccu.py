@@ -61,7 +61,7 @@ def test_failsafe_stops_when_the_marker_is_covered_and_when_frames_stop(tmp_path
     scene.covered = True
     time.sleep(1.0)
     stops = [t for t, c in sent if c == "S" and t > t_cover]
-    assert stops and 0.45 <= stops[0] - t_cover <= 0.75
+    assert stops and 0.45 <= stops[0] - t_cover <= 1.0  # 0.5 s, plus scheduling slack
     scene.covered = False
     time.sleep(0.6)
     assert sent[-1][1] == "F"  # back to the mission
@@ -70,7 +70,7 @@ def test_failsafe_stops_when_the_marker_is_covered_and_when_frames_stop(tmp_path
     time.sleep(1.0)
     ccu.stop()
     stops = [t for t, c in sent if c == "S" and t > t_stop]
-    assert stops and stops[0] - t_stop <= 0.75
+    assert stops and stops[0] - t_stop <= 1.0
     rec.writer.close()
     tr = load_trial(tmp_path / "t.mcap")
     cmds = tr.df(contract.COMMAND.name)

@@ -51,3 +51,40 @@ def test_unfinished_file_is_readable_up_to_the_last_flush(tmp_path: Path) -> Non
     with open(p, "rb") as f:
         assert make_reader(f).get_summary() is not None
     assert len(load_trial(p).telemetry) == 100
+
+
+class FullDisk:
+    """A file object that fails like a full disk after `room` bytes."""
+
+    def __init__(self, room: int) -> None:
+        self.room = room
+        self.n = 0
+
+    def write(self, b: bytes) -> int:
+        if self.n + len(b) > self.room:
+            import errno
+
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.n += len(b)
+        return len(b)
+
+    def tell(self) -> int:
+        return self.n
+
+    def flush(self) -> None:
+        pass
+
+
+def test_a_full_disk_is_a_write_error_not_silence() -> None:
+    import pytest
+
+    from recorder.core import TrialRecorder
+    from recorder.protocol import Decoder, encode_telemetry
+    from recorder.writer import WriteError
+
+    w = TrialWriter("full.mcap", flush_interval_s=0.1, stream=FullDisk(20_000))  # type: ignore[arg-type]
+    rec = TrialRecorder(w, Decoder())
+    with pytest.raises(WriteError, match="No space left"):
+        for i in range(100_000):
+            rec.feed(encode_telemetry(i * 40, i % 256, 1.0, 2, 3), i * 40_000_000)
+    assert i < 100_000 - 1  # it failed early, loudly

@@ -210,7 +210,10 @@ def test_full_disk_is_reported_loudly_and_the_robot_stopped(
 ) -> None:
     small = tmp_path / "small"
     if not _tmpfs(small, "600k"):
-        pytest.skip("cannot mount a tmpfs here (not root?); test_writer.py covers a full disk with a failing file object")
+        pytest.skip(
+            "cannot mount a tmpfs here (not root?); "
+            "test_writer.py covers a full disk with a failing file object"
+        )
     try:
         sim, port = start_sim(tmp_path, env, "--scenario", "flat", "--camera-port", "0")
         assert sim.stdout is not None

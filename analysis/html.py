@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -17,13 +18,14 @@ details summary{cursor:pointer}code{background:#f6f6f6;padding:0 .2em}
 """
 
 
-def _f(v: Any, nd: int = 2) -> str:
+def fmt(v: Any, nd: int = 2) -> str:
+    """A value for an HTML cell: escaped, rounded, "–" when it does not apply."""
     if v is None:
         return "–"
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
-        return f"{v:.{nd}f}"
+        return f"{v:.{nd}f}" if math.isfinite(v) else "–"
     return html.escape(str(v))
 
 
@@ -42,7 +44,7 @@ def condition_table(rep: dict[str, Any]) -> str:
         m = c["metrics"]
         rows.append(
             "<tr>"
-            f"<td class=l>{html.escape(c['scenario'])}</td><td>{_f(c['payload_g'])}</td>"
+            f"<td class=l>{html.escape(c['scenario'])}</td><td>{fmt(c['payload_g'])}</td>"
             f"<td class=l>{html.escape(c['controller'])}</td>"
             f"<td>{c['successes']}/{c['n']}</td><td>{_pm(m['peak_pitch_deg'], 1)}</td>"
             f"<td>{_pm(m['recovery_s'])}</td><td>{_pm(m['recovery_from_peak_s'])}</td>"
@@ -63,9 +65,9 @@ def comparison_table(rep: dict[str, Any]) -> str:
     if not rep["comparisons"]:
         return "<p>No (scenario, payload) has both lqr and pid trials.</p>"
     rows = "".join(
-        f"<tr><td class=l>{html.escape(c['scenario'])}</td><td>{_f(c['payload_g'])}</td>"
-        f"<td>{_f(c['lqr_mean'])}</td><td>{_f(c['pid_mean'])}</td>"
-        f"<td>{_f(c['ratio_pid_over_lqr'])}</td><td>{_f(c['welch_p'], 4)}</td>"
+        f"<tr><td class=l>{html.escape(c['scenario'])}</td><td>{fmt(c['payload_g'])}</td>"
+        f"<td>{fmt(c['lqr_mean'])}</td><td>{fmt(c['pid_mean'])}</td>"
+        f"<td>{fmt(c['ratio_pid_over_lqr'])}</td><td>{fmt(c['welch_p'], 4)}</td>"
         f"<td>{c['lqr_n']} / {c['pid_n']}</td><td>{c['lqr_successes']} / {c['pid_successes']}"
         "</td></tr>"
         for c in rep["comparisons"]
@@ -84,12 +86,12 @@ def trial_section(e: dict[str, Any], plots: dict[str, str] | None, idx: int) -> 
     head = (
         f"<section class=trial id=t{idx}><h3>{name} <span class={cls}>"
         f"{'success' if ok else 'not a success'}</span></h3>"
-        f"<p>{html.escape(str(e.get('scenario')))}, {_f(e.get('payload_g'))} g "
+        f"<p>{html.escape(str(e.get('scenario')))}, {fmt(e.get('payload_g'))} g "
         f"({html.escape(str(e.get('payload_side')))}), {html.escape(str(e.get('controller')))}, "
-        f"trial {_f(e.get('trial_index'))}. Peak {_f(e['peak_pitch_deg'], 1)}° at "
-        f"{_f(e['peak_time_s'])} s; recovery {_f(e['recovery_s'])} s from onset, "
-        f"{_f(e['recovery_from_peak_s'])} s from the peak; telemetry "
-        f"{_f(e['telemetry_rate_hz'], 1)} Hz, {_f(e['lost_frames'])} lost.</p>"
+        f"trial {fmt(e.get('trial_index'))}. Peak {fmt(e['peak_pitch_deg'], 1)}° at "
+        f"{fmt(e['peak_time_s'])} s; recovery {fmt(e['recovery_s'])} s from onset, "
+        f"{fmt(e['recovery_from_peak_s'])} s from the peak; telemetry "
+        f"{fmt(e['telemetry_rate_hz'], 1)} Hz, {fmt(e['lost_frames'])} lost.</p>"
     )
     notes = e.get("notes")
     if notes:

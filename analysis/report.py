@@ -7,14 +7,13 @@ import math
 import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy import stats
 
 from analysis import metrics as M
-from analysis.loader import Trial, TrialLoadError, clock_drift_ppm, load_trial
+from analysis.loader import Trial, TrialLoadError, clock_drift_ppm
 from recorder import contract
 
 # The trial fields that carry a number and get statistics per condition.
@@ -261,10 +260,6 @@ def _path(out: TrialAnalysis, trial: Trial) -> None:
     out.entry["path_error_max_cm"] = pe.max_cm
     out.extras["path_cm"] = pts
     out.extras["ideal_cm"] = poly
-
-
-def analyse_file(path: str | Path, p: M.MetricParams) -> TrialAnalysis:
-    return analyse(load_trial(path), p)
 
 
 # ----------------------------------------------------------------------------- statistics

@@ -7,7 +7,6 @@ own rusage, and the simulator's CPU in the same run is the baseline.
 from __future__ import annotations
 
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -32,7 +31,6 @@ def main() -> dict[str, float]:
         )
         assert sim.stdout is not None
         port = sim.stdout.readline().split(" on ", 1)[1].strip()
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         rec = subprocess.Popen(
             [sys.executable, "-m", "recorder.cli", "--port", port, "--out", tmp, "--quiet"],
             stdout=subprocess.DEVNULL,
@@ -46,7 +44,6 @@ def main() -> dict[str, float]:
         rec.wait(timeout=20)
         sim.send_signal(signal.SIGINT)
         sim.wait(timeout=20)
-        del before
     wall = t1 - t0
     rec_pct = 100 * (c1 - c0) / wall
     sim_pct = 100 * (s1 - s0) / wall

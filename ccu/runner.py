@@ -280,12 +280,6 @@ class Ccu:
         reason = self.failsafe.reason(self.clock())
         if reason is None:
             return
-        if self.gate.last != "S" or self.clock() - self.gate.last_sent_t >= self.gate.keepalive_s:
-            if self.gate.last != "S":
-                self.stats.failsafe_stops += 1
-            self.gate.last = None  # force the send
-            self.gate.offer("S", self.clock())
-            sent = self.send("S")
-            self.rec.command("S", "failsafe", reason, time.time_ns())
-            self.stats.commands.append("S")
-            del sent
+        if self.gate.last != "S":
+            self.stats.failsafe_stops += 1
+        self._command("S", "failsafe", reason)  # the gate re-sends it once a second

@@ -64,9 +64,8 @@ def bump_path(
     offs = np.arange(-k, k + 1) * dx
     lift = np.sqrt(np.maximum(wheel_r**2 - offs**2, 0.0)) - wheel_r
     zc_path = np.full_like(xs, -np.inf)
-    for j, o in enumerate(offs):
-        shifted = np.roll(gnd, -(j - k))  # g(X + o)
-        del o
+    for j in range(len(offs)):
+        shifted = np.roll(gnd, -(j - k))  # g(X + offs[j])
         zc_path = np.maximum(zc_path, shifted + lift[j])
     zc_path = np.maximum(zc_path, 0.0)
     zc_path = gaussian_filter1d(zc_path, smooth / dx)

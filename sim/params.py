@@ -6,8 +6,7 @@ all of it (`as_dict`), and a researcher can change one value and re-run.
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 G = 9.81
@@ -122,22 +121,3 @@ PID_TUNED = PidGains(
 )
 
 CONTROLLERS = ("lqr", "lqr_published", "pid", "pid_published")
-
-
-def deg(x: float) -> float:
-    return math.degrees(x)
-
-
-def default_model(**kw: Any) -> RobotParams:
-    return RobotParams(**kw)
-
-
-@dataclass(frozen=True)
-class Variation:
-    """Trial-to-trial variation drawn per seed."""
-
-    approach_speed_sigma: float = 0.08  # relative
-    l_sigma: float = 0.0005  # m
-    start_offset_sigma: float = 0.01  # m
-
-    extra: dict[str, float] = field(default_factory=dict)

@@ -324,7 +324,6 @@ class SimRobot:
             self.command(self._script.popleft()[1])
         noise = self._rng.standard_normal((BLOCK_STEPS, K.NOISE_COLS))
         # telemetry falls on 1 ms ticks inside the block: split the block there
-        t0 = self.t_s
         done = 0
         while done < BLOCK_STEPS:
             n_to_tel = math.ceil((self._next_telemetry_s - self.t_s) * 1000 - 1e-6)
@@ -342,7 +341,6 @@ class SimRobot:
             if self.t_s + 1e-9 >= self._next_telemetry_s:
                 self._telemetry()
                 self._next_telemetry_s += self._period_s
-        del t0
         self._check_events()
         self._record_truth()
 

@@ -112,3 +112,10 @@ def test_telemetry_fits_the_9600_baud_link() -> None:
     t = np.array([e.t_s for e in out])
     sizes = np.array([len(e.data) for e in out])
     assert np.all(np.diff(t) >= sizes[1:] * 10 / 9600 - 1e-9)
+
+
+def test_static_roll_facts_of_the_model() -> None:
+    # MODEL.md 7: a moment balance about the loaded wheel's contact line
+    p = RobotParams()
+    assert p.static_payload_limit_g() == pytest.approx(227.8, abs=0.1)
+    assert p.far_wheel_load_n(35.0) == pytest.approx(1.70, abs=0.01)

@@ -20,9 +20,10 @@ from fastapi import FastAPI, HTTPException, Query
 from fastapi.responses import FileResponse, HTMLResponse, Response
 
 from analysis.html import comparison_table, condition_table
+from analysis.html import fmt as _f
 from analysis.loader import TrialLoadError, load_trial
 from analysis.metrics import MetricParams
-from analysis.report import analyse, build_report
+from analysis.report import METRIC_FIELDS, analyse, build_report
 from recorder import contract
 from web.cache import Row, TrialCache, inside
 
@@ -50,16 +51,6 @@ form.filters label{margin-right:1em}.warn{color:#8a5a00}code{background:#f6f6f6}
 
 def _e(r: Row, k: str) -> Any:
     return r.entry.get(k) if r.entry else None
-
-
-def _f(v: Any, nd: int = 2) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.{nd}f}" if math.isfinite(v) else "–"
-    return html.escape(str(v))
 
 
 def page(title: str, body: str) -> HTMLResponse:
@@ -411,24 +402,7 @@ def trial_html(rel: str, d: dict[str, Any], extra: dict[str, Any]) -> str:
         )
         metrics = "".join(
             f"<tr><td class=l>{html.escape(k)}</td><td>{_f(e.get(k))}</td></tr>"
-            for k in (
-                "success",
-                "tip_over",
-                "onset_s",
-                "peak_pitch_deg",
-                "peak_pitch_signed_deg",
-                "peak_time_s",
-                "recovered",
-                "recovery_s",
-                "recovery_from_peak_s",
-                "pwm_loaded_increase_pct",
-                "pwm_asymmetry_pct",
-                "path_error_mean_cm",
-                "path_error_rms_cm",
-                "path_error_max_cm",
-                "telemetry_rate_hz",
-                "lost_frames",
-            )
+            for k in ("success", "tip_over", "recovered", *METRIC_FIELDS)
         )
         warns = "".join(f"<li>{html.escape(w)}</li>" for w in e.get("warnings", []))
         parts.append(

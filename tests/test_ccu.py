@@ -92,6 +92,7 @@ def test_video_file_source_yields_exactly_its_frames(tmp_path: Path) -> None:
     vw.release()
     src = CvSource(str(path))
     assert src.is_file and src.fps == pytest.approx(30.0)
+    t0 = time.monotonic()
     got = []
     while not src.finished:
         item = src.get(0.5)
@@ -99,6 +100,7 @@ def test_video_file_source_yields_exactly_its_frames(tmp_path: Path) -> None:
             got.append(round(float(item.image.mean())))  # type: ignore[union-attr]
     src.close()
     assert len(got) == n and src.dropped == 0
+    assert time.monotonic() - t0 >= (n - 1) / 30.0 - 0.05  # played at its own rate
     assert all(abs(g - (i * 5) % 256) <= 2 for i, g in enumerate(got))
 
 
@@ -200,3 +202,30 @@ def test_mjpeg_camera_from_twip_sim_serve(tmp_path: Path, env: dict[str, str]) -
     # the default placement, seen through the height correction
     assert pose["x_cm"].iloc[-1] == pytest.approx(40.0, abs=1.0)
     assert pose["y_cm"].iloc[-1] == pytest.approx(122.0, abs=1.0)
+
+
+def test_ccu_holds_s_while_telemetry_is_missing(tmp_path: Path) -> None:
+    scene = Scene()
+    src = RenderSource(scene.render, fps=30)
+    writer = TrialWriter(tmp_path / "h.mcap")
+    rec = TrialRecorder(writer, Decoder())
+    sent: list[str] = []
+    telemetry = [False]
+    ccu = Ccu(
+        src,
+        rec,
+        lambda c: sent.append(c) or True,
+        mission=Mission((Waypoint(200.0, 100.0),)),
+        link_ok=lambda: telemetry[0],
+    )
+    ccu.start()
+    time.sleep(0.8)
+    assert sent and set(sent) == {"S"}  # marker seen, mission pending, but no telemetry
+    telemetry[0] = True
+    time.sleep(0.5)
+    ccu.stop()
+    src.close()
+    writer.close()
+    assert sent[-1] == "F"
+    reasons = load_trial(tmp_path / "h.mcap").df(contract.COMMAND.name)["reason"]
+    assert any("no telemetry" in r for r in reasons)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -128,3 +129,32 @@ def test_file_without_telemetry_is_an_error_others_reported(
     assert "no telemetry" in errs["events_only.mcap"]
     assert "truncated" in errs["cut.mcap"]
     assert [t["file"] for t in rep["trials"]] == [good]
+
+
+def test_progress_bar_on_a_tty(env: dict[str, str]) -> None:
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    files = sorted(str(p) for p in SAMPLES.glob("2026*.mcap"))
+    proc = subprocess.Popen(
+        [*cli("twip-report"), *files, "--jobs", "2"],
+        stdout=subprocess.DEVNULL,
+        stderr=slave,
+        env=env,
+        cwd=ROOT,
+    )
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    proc.wait(timeout=60)
+    os.close(master)
+    assert proc.returncode == 0
+    assert re.search(rb"\[#+\.*\] \d+/%d files" % len(files), seen)

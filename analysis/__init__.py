@@ -1,4 +1,4 @@
-"""Trial analysis: load trial files, compute the metrics of SPEC §4, report them."""
+"""Trial analysis: load trial files, compute the metrics of docs/metrics.md, report them."""
 
 from analysis.loader import Trial, TrialLoadError, load_trial
 from analysis.metrics import MetricParams

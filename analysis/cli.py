@@ -64,7 +64,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         action="store_true",
         help="print the per-trial table (default when at most 20 files)",
     )
-    g = ap.add_argument_group("metric parameters (SPEC §4 defaults)")
+    g = ap.add_argument_group("metric parameters (defaults of docs/metrics.md)")
     for f in fields(MetricParams):
         g.add_argument(
             f"--{f.name.replace('_', '-')}",
@@ -99,9 +99,9 @@ def _one(
             from analysis.plots import trial_plots
 
             plots = trial_plots(trial, a, params)
-        return a.entry, None, plots
+        return a.as_dict(), None, plots
     except TrialLoadError as e:
-        return None, {"file": str(path), "error": str(e)}, None
+        return None, {"file": str(path), "error": e.reason}, None
     except Exception as e:
         err = f"could not analyse: {type(e).__name__}: {e}"
         return None, {"file": str(path), "error": err}, None

@@ -23,14 +23,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.mcapscan import Scan, ScanError, scan_file
 from recorder import contract
-
-WRAP_MS = 1 << 32
-
-
-class TrialLoadError(Exception):
-    """A file that cannot be read as a trial at all."""
+from recorder.errors import TrialLoadError, os_reason
+from recorder.mcapscan import Scan, ScanError, scan_file
+from recorder.robot_time import robot_seconds, signed_step_ms
 
 
 @dataclass
@@ -78,23 +74,6 @@ def _frame(scan: Scan, cid: int) -> pd.DataFrame:
     return df
 
 
-def robot_seconds(t_ms: np.ndarray, publish_ns: np.ndarray) -> np.ndarray:
-    """Unwrapped robot time in seconds from the first sample.
-
-    Steps of t_ms are taken modulo 2^32 (the wrap); a step that is not a
-    plausible forward advance (a reboot: millis restarted) is replaced by the
-    host-time step between the two samples.
-    """
-    t_ms = np.asarray(t_ms, dtype=np.int64)
-    if len(t_ms) == 0:
-        return np.zeros(0)
-    d = np.diff(t_ms) % WRAP_MS
-    host = np.diff(np.asarray(publish_ns, dtype=np.int64)) / 1e6
-    reboot = np.abs(d - host) > 60_000
-    step = np.where(reboot, np.maximum(host, 0.0), d)
-    return np.concatenate([[0.0], np.cumsum(step)]) / 1000.0
-
-
 def _anchor_robot_ms(
     ev_ms: np.ndarray,
     ev_pub: np.ndarray,
@@ -106,9 +85,7 @@ def _anchor_robot_ms(
     i = np.clip(np.searchsorted(tel_pub, ev_pub), 0, len(tel_pub) - 1)
     j = np.clip(i - 1, 0, len(tel_pub) - 1)
     near = np.where(np.abs(tel_pub[j] - ev_pub) < np.abs(tel_pub[i] - ev_pub), j, i)
-    d = (np.asarray(ev_ms, dtype=np.int64) - tel_ms[near]) % WRAP_MS
-    d = np.where(d >= WRAP_MS // 2, d - WRAP_MS, d)
-    return tel_t[near] + d / 1000.0
+    return tel_t[near] + signed_step_ms(tel_ms[near], ev_ms) / 1000.0
 
 
 def _by_publish(pub: np.ndarray, tel_pub: np.ndarray, tel_t: np.ndarray) -> np.ndarray:
@@ -136,15 +113,15 @@ def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:
     try:
         scan = scan_file(str(path), want)
     except OSError as e:
-        raise TrialLoadError(f"cannot open: {e.strerror or e}") from e
+        raise TrialLoadError(f"cannot open: {os_reason(e)}", path) from e
     except ScanError as e:
-        raise TrialLoadError(str(e)) from e
+        raise TrialLoadError(getattr(e, "reason", str(e)), path) from e
     warnings: list[str] = []
     n_msgs = sum(scan.counts.values())
     if not scan.finished:
         if n_msgs == 0:
             raise TrialLoadError(
-                "truncated before any data" + (f" ({scan.torn})" if scan.torn else "")
+                "truncated before any data" + (f" ({scan.torn})" if scan.torn else ""), path
             )
         salv = (
             f", {scan.salvaged_from_torn_chunk} of them from the torn last chunk"

@@ -1,8 +1,8 @@
-"""The metrics of SPEC §4 as pure functions over arrays (seconds, degrees, PWM counts).
+"""The metrics of docs/metrics.md as pure functions over arrays (seconds, degrees, PWM counts).
 
 Usable from a notebook: no files, no pandas required by the caller. `None`
 means "does not apply"; where a metric cannot be computed the function says
-why in a `reason`. Choices the SPEC leaves open are documented in
+why in a `reason`. Choices the contract leaves open are documented in
 docs/metrics.md and marked "choice" below.
 """
 
@@ -125,7 +125,7 @@ def peak_deviation(
 
 
 def recovery(t: np.ndarray, theta: np.ndarray, t0: float, peak: Peak, p: MetricParams) -> Recovery:
-    """Recovery time per SPEC §4, censored when the band is never held inside the window.
+    """Recovery time per docs/metrics.md, censored when the band is never held inside the window.
 
     Choice: T is a sample time in [t_pk, t0 + window - hold] and the data must
     reach T + hold (within half a sample period) for the hold to count.
@@ -225,7 +225,7 @@ def px_to_cm(
     homography: np.ndarray | None = None,
     px_per_cm: float | None = None,
 ) -> np.ndarray:
-    """Image px to arena cm: the homography, else a scale (SPEC §4 chain)."""
+    """Image px to arena cm: the homography, else a scale (docs/metrics.md, "Path error")."""
     if homography is not None:
         h = np.asarray(homography, dtype=float).reshape(3, 3)
         pts = np.stack([x_px, y_px, np.ones_like(x_px)], axis=1) @ h.T

@@ -1,4 +1,4 @@
-"""Per-trial analysis, per-condition statistics and controller comparisons (SPEC §4, §5)."""
+"""Per-trial analysis, per-condition statistics, controller comparisons (docs/metrics.md)."""
 
 from __future__ import annotations
 
@@ -46,6 +46,10 @@ class TrialAnalysis:
     pwm: M.PwmAsymmetry | None = None
     extras: dict[str, Any] = field(default_factory=dict)
 
+    def as_dict(self) -> dict[str, Any]:
+        """The trial's row of the JSON report."""
+        return self.entry
+
 
 def _num(v: str | None) -> float | int | None:
     if v is None or v == "":
@@ -83,7 +87,7 @@ def _end_status(trial: Trial) -> str | None:
 
 
 def analyse(trial: Trial, p: M.MetricParams) -> TrialAnalysis:
-    """Every metric of SPEC §4 for one loaded trial."""
+    """Every metric of docs/metrics.md for one loaded trial."""
     meta = trial.trial_meta
     entry: dict[str, Any] = {"file": str(trial.path)}
     for k in TRIAL_META_FIELDS:
@@ -99,7 +103,7 @@ def analyse(trial: Trial, p: M.MetricParams) -> TrialAnalysis:
     out = TrialAnalysis(entry)
     tel = trial.telemetry
     if tel.empty:
-        raise TrialLoadError("no telemetry in the file")
+        raise TrialLoadError("no telemetry in the file", trial.path)
     t = tel["t_s"].to_numpy(dtype=float)
     th = tel["pitch_deg"].to_numpy(dtype=float)
     rate = M.telemetry_rate_hz(t)

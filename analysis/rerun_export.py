@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from analysis.loader import Trial, load_trial
-from analysis.mcapscan import scan_file
 from recorder import contract
+from recorder.mcapscan import scan_file
 
 TIMELINE = "robot_time"
 APP_ID = "twip"

@@ -1,4 +1,4 @@
-"""CCU figures (SPEC §6), beside the paper's 15 Hz (every other frame) and ~65 ms.
+"""CCU figures (docs/performance.md), beside the paper's 15 Hz (every other frame) and ~65 ms.
 
 1. Detection + planning per 1280x720 frame on one core: rendered frames of a
    robot driving the navigation course, tracked with the ROI; baseline in the

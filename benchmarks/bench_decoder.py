@@ -1,4 +1,4 @@
-"""Decoder throughput on mixed valid and garbage bytes (SPEC §6: >= 1 MB/s).
+"""Decoder throughput on mixed valid and garbage bytes (docs/performance.md: >= 1 MB/s).
 
 Baseline in the same run: the parser a hobby script would write (regex per
 line, checksum per frame), so the ratio says what the incremental decoder costs.

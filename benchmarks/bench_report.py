@@ -1,4 +1,4 @@
-"""Report speed: the whole matrix through `twip-report` (SPEC §6: <= 3 s wall), and
+"""Report speed: the whole matrix through `twip-report` (docs/performance.md: <= 3 s wall), and
 load + metrics throughput against a naive per-message `json.loads` loop in the same run."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Dashboard: the trials list of 1,000 trials served in <= 300 ms once analysed (SPEC §6).
+"""Dashboard: 1,000 trials listed in <= 300 ms once analysed (docs/performance.md).
 
 1,000 real trial files (copies of the sample logs under distinct names) in a
 folder; the first request analyses them all into the SQLite cache; then the

@@ -24,9 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-
-class CameraError(Exception):
-    """A camera source that cannot be opened."""
+from recorder.errors import CameraError
 
 
 @dataclass

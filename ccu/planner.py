@@ -20,11 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from recorder.errors import MissionError
+
 ACTIONS = {"grip": ("G", 1.0), "lift": ("U", 1.5), "release": ("O", 1.0), "lower": ("D", 1.0)}
-
-
-class MissionError(ValueError):
-    """A mission file that cannot be used, with the reason."""
 
 
 @dataclass(frozen=True)

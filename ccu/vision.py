@@ -16,9 +16,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-DICT = cv2.aruco.DICT_4X4_50
-ROBOT_ID = 0
-CORNER_IDS = (46, 47, 48, 49)  # TL, TR, BR, BL as the camera sees them
+from recorder import contract
+
+DICT = getattr(cv2.aruco, contract.ARUCO_DICT_NAME)
+ROBOT_ID = contract.ROBOT_MARKER_ID
+CORNER_IDS = contract.CORNER_MARKER_IDS  # TL, TR, BR, BL as the camera sees them
 
 
 @dataclass(frozen=True)

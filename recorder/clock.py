@@ -1,4 +1,4 @@
-"""Online robot-to-host clock estimate (SPEC §3.4).
+"""Online robot-to-host clock estimate (docs/file-format.md, "Clock").
 
     host = offset + (1 + drift) * robot + latency,   latency >= 0
 
@@ -17,11 +17,10 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-from recorder.protocol import WRAP_MS
+from recorder.robot_time import RobotClock
 
 _NS_PER_MS = 1_000_000
 _BIN_NS = 1_000_000_000
-_WRAP_WINDOW_MS = 10 * 60 * 1000
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,9 +47,7 @@ class ClockEstimator:
         self._min_span_ns = int(min_span_s * 1e9)
         self._cur_bin: int | None = None
         self._cur_min: tuple[int, int] | None = None  # (robot_ns, d_ns)
-        self._last_raw: int | None = None
-        self._robot_ms = 0  # unwrapped robot time of the current boot
-        self._epoch_ms = 0  # wrap count * 2^32
+        self._robot_clock = RobotClock()
         self.offset_ns: int | None = None
         self.drift = 0.0
         self.residual_ms = 0.0
@@ -60,16 +57,7 @@ class ClockEstimator:
 
     def unwrap(self, t_ms: int) -> tuple[int, bool]:
         """Unwrapped robot ms for a raw `t_ms`, and whether this sample is a reboot."""
-        last = self._last_raw
-        rebooted = False
-        if last is not None and t_ms < last:
-            if last > WRAP_MS - _WRAP_WINDOW_MS and t_ms < _WRAP_WINDOW_MS:
-                self._epoch_ms += WRAP_MS
-            else:
-                rebooted = True
-                self._epoch_ms = 0
-        self._last_raw = t_ms
-        return self._epoch_ms + t_ms, rebooted
+        return self._robot_clock.observe(t_ms)
 
     def observe(self, t_ms: int, host_ns: int) -> int:
         """Take one (robot millis, host receive time) pair; return the sample's host time."""

@@ -1,4 +1,4 @@
-"""The trial-file contract of SPEC §3, in one place.
+"""The trial-file contract of docs/file-format.md, in one place.
 
 Topic names, schema names, JSON Schemas and metadata keys live here and only
 here: the recorder, the simulator and the analysis import them, so a topic
@@ -16,7 +16,7 @@ PROTOCOL_NAME: Final = "TWIP/1"
 JSON_ENCODING: Final = "json"
 JSON_SCHEMA_ENCODING: Final = "jsonschema"
 
-# Trial-event kinds, end statuses, command sources (SPEC §3.1).
+# Trial-event kinds, end statuses, command sources (docs/file-format.md, "Topics").
 EVENT_KINDS: Final = (
     "start",
     "end",
@@ -28,7 +28,7 @@ EVENT_KINDS: Final = (
 )
 END_STATUSES: Final = ("ok", "aborted", "fell")
 COMMAND_SOURCES: Final = ("ccu", "operator", "failsafe", "script")
-# Host-to-robot command bytes (SPEC §2).
+# Host-to-robot command bytes (docs/protocol.md).
 COMMANDS: Final = {
     "F": "drive forward",
     "B": "drive backward",
@@ -147,7 +147,7 @@ CLOCK_SYNC = Topic(
         },
         ["offset_ns", "drift_ppm", "residual_ms", "samples", "robot_reboots"],
     ),
-    "robot-to-host clock estimate (SPEC §3.4)",
+    "robot-to-host clock estimate (docs/file-format.md, 'Clock')",
 )
 MARKERS = Topic(
     "/ccu/markers",
@@ -273,7 +273,7 @@ JSON_TOPICS: Final[dict[str, Topic]] = {
     )
 }
 
-# Metadata records (SPEC §3.3).
+# Metadata records (docs/file-format.md, "Metadata").
 META_TRIAL: Final = "trial"
 META_ARENA: Final = "arena"
 META_PLAN: Final = "plan"
@@ -302,11 +302,19 @@ PLAN_KEYS: Final = ("waypoints_cm", "start_cm")
 SIM_KEYS: Final = ("seed", "model")
 SCENARIOS: Final = ("flat", "speed_bump", "seesaw", "payload_pickup", "navigation")
 
+# ArUco markers (docs/protocol.md, "Markers"): the dictionary, the robot's id on
+# its top plate, the arena's corner ids (top-left, top-right, bottom-right,
+# bottom-left as the camera sees them), and the range of target ids.
+ARUCO_DICT_NAME: Final = "DICT_4X4_50"
+ROBOT_MARKER_ID: Final = 0
+CORNER_MARKER_IDS: Final = (46, 47, 48, 49)
+TARGET_MARKER_IDS: Final = range(1, 46)
+
 
 def trial_file_name(
     stamp: str, scenario: str, payload_g: float, controller: str, trial_index: int
 ) -> str:
-    """The default trial file name of SPEC §3.
+    """The default trial file name of docs/file-format.md.
 
     `stamp` is `YYYYmmdd-HHMMSS`; the payload is written without a trailing `.0`.
     """

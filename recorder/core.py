@@ -1,7 +1,7 @@
 """The recording pipeline without I/O: bytes and host times in, trial-file records out.
 
 `TrialRecorder` decodes link bytes, maps robot time to host time through the
-clock estimate, and writes every record of SPEC §3 through a `TrialWriter`.
+clock estimate, and writes every record of docs/file-format.md through a `TrialWriter`.
 The live session feeds it from a serial port; the simulator's batch matrix
 feeds it the simulated firmware's bytes with simulated receive times, so both
 produce the same files by the same code.

@@ -1,10 +1,10 @@
-"""The TWIP/1 serial protocol of SPEC §2: a pure incremental decoder and the encoder.
+"""The TWIP/1 serial protocol of docs/protocol.md: a pure incremental decoder and the encoder.
 
 The decoder takes bytes in any split and returns frames; it never raises on
 input and counts everything it rejects. It has no I/O, no clock and no threads,
 so it is tested byte by byte without hardware.
 
-Choices the SPEC leaves open, made here (also in docs/protocol.md):
+Choices the contract leaves open, made here (also in docs/protocol.md):
 
 - The 128-byte limit applies to the line without its `\\r\\n`.
 - `frames_ok` counts every accepted frame; `unchecked` is the subset that had
@@ -25,10 +25,10 @@ from functools import reduce
 from operator import xor
 from typing import Final
 
+from recorder.robot_time import WRAP_MS, is_reboot
+
 MAX_LINE: Final = 128
-WRAP_MS: Final = 1 << 32
 # A backwards step of t_ms counts as a wrap only from the top of the range.
-_WRAP_WINDOW_MS: Final = 10 * 60 * 1000
 _HEX: Final = frozenset(b"0123456789abcdefABCDEF")
 # The tail of a frame whose start was lost (e.g. a half line after a reconnect).
 _FRAGMENT: Final = re.compile(rb"\*[0-9A-Fa-f]{2}$")
@@ -304,27 +304,13 @@ class Decoder:
 
     def _track(self, f: Telemetry | RobotEvent | CommandAck) -> None:
         last_t = self._last_t_ms
-        rebooted = isinstance(f, RobotEvent) and f.code == "BOOT"
-        if last_t is not None and f.t_ms < last_t:
-            wrapped = last_t > WRAP_MS - _WRAP_WINDOW_MS and f.t_ms < _WRAP_WINDOW_MS
-            if not wrapped:
-                rebooted = True
+        rebooted = (isinstance(f, RobotEvent) and f.code == "BOOT") or is_reboot(last_t, f.t_ms)
         if rebooted and last_t is not None:
             self.stats.reboots += 1
         self._last_t_ms = f.t_ms
         if self._last_seq is not None and not rebooted:
             self.stats.lost_frames += (f.seq - self._last_seq - 1) % 256
         self._last_seq = f.seq
-
-
-def unwrap_ms(t_ms: int, last_raw: int | None, last_unwrapped: int | None) -> int:
-    """Unwrap a 32-bit millis() value given the previous raw and unwrapped values."""
-    if last_raw is None or last_unwrapped is None:
-        return t_ms
-    step = (t_ms - last_raw) % WRAP_MS
-    if step > WRAP_MS // 2:  # backwards: not a wrap (a reboot or reordering)
-        step -= WRAP_MS
-    return last_unwrapped + step
 
 
 # ----------------------------------------------------------------------------- encoder

@@ -12,12 +12,9 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from analysis.mcapscan import Scan, ScanError, scan_file
+from recorder.errors import RecoverError
+from recorder.mcapscan import Scan, ScanError, scan_file
 from recorder.writer import CHUNK_LIMIT, SOFTWARE
-
-
-class RecoverError(Exception):
-    """The file cannot be recovered."""
 
 
 @dataclass(frozen=True)

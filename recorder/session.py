@@ -23,12 +23,9 @@ import serial
 
 from recorder import contract
 from recorder.core import TrialRecorder
+from recorder.errors import LinkError
 from recorder.protocol import CsvDecoder, Decoder
 from recorder.writer import SOFTWARE, TrialWriter, WriteError
-
-
-class LinkError(Exception):
-    """The serial link could not be opened or was lost."""
 
 
 @dataclass

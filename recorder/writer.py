@@ -1,4 +1,4 @@
-"""The trial file writer (SPEC §3): JSON channels with JSON Schemas, zstd chunks.
+"""The trial file writer (docs/file-format.md): JSON channels with JSON Schemas, zstd chunks.
 
 Chunks are closed when they would pass 1 MiB and at least every
 `flush_interval_s`, and then handed to the OS, so a crash of the recorder loses
@@ -19,13 +19,10 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from recorder import contract
+from recorder.errors import WriteError
 
 CHUNK_LIMIT = 1024 * 1024
 _RECORD_OVERHEAD = 64  # message record header and index entry, generous
-
-
-class WriteError(Exception):
-    """The trial file could not be written (disk full, file removed, ...)."""
 
 
 def _software() -> str:

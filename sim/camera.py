@@ -20,7 +20,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ccu.vision import CORNER_IDS, DICT, ROBOT_ID
+from recorder import contract
+
+DICT = getattr(cv2.aruco, contract.ARUCO_DICT_NAME)
+ROBOT_ID = contract.ROBOT_MARKER_ID
+CORNER_IDS = contract.CORNER_MARKER_IDS
 
 
 @dataclass(frozen=True)

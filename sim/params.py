@@ -1,4 +1,4 @@
-"""Parameters of the simulated robot (values from reference/MODEL.md, SI units).
+"""Parameters of the simulated robot (values from docs/simulator.md, "Model facts", SI units).
 
 Everything the model uses is here, so a trial file's `sim` metadata can carry
 all of it (`as_dict`), and a researcher can change one value and re-run.
@@ -89,7 +89,7 @@ class RobotParams:
 
 @dataclass(frozen=True)
 class LqrWeights:
-    """Q over [x, x_dot, theta, theta_dot] and R on duty (MODEL.md)."""
+    """Q over [x, x_dot, theta, theta_dot] and R on duty (docs/simulator.md)."""
 
     q: tuple[float, float, float, float] = (1000.0, 300.0, 300.0, 3.0)
     r: float = 1.0

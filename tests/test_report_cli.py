@@ -1,4 +1,4 @@
-"""twip-report end to end: JSON shape of SPEC §5, CSV, HTML, --jobs, bad files."""
+"""twip-report end to end: JSON shape of docs/report.md, CSV, HTML, --jobs, bad files."""
 
 from __future__ import annotations
 

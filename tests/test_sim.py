@@ -22,10 +22,10 @@ def truth(r: SimRobot) -> dict[str, np.ndarray]:
 def test_linear_model_matches_the_reference_physics() -> None:
     m = linear_model(RobotParams())
     unstable = max(m.open_loop_poles().real)
-    assert 8 < unstable < 12  # torque-driven model with back-EMF: ~10 rad/s (MODEL.md 5)
+    assert 8 < unstable < 12  # torque-driven model with back-EMF: ~10 rad/s (docs/simulator.md 5)
     d = design_lqr(RobotParams())
     assert np.all(d.closed_loop_poles.real < 0)
-    # MODEL.md: K ~ [-27.0, -23.7, -31.0, -2.84] for Q = diag(1000, 300, 300, 3), R = 1
+    # docs/simulator.md: K ~ [-27.0, -23.7, -31.0, -2.84] for Q = diag(1000, 300, 300, 3), R = 1
     np.testing.assert_allclose(d.k[0], [-27.0, -23.7, -31.0, -2.84], rtol=0.06)
 
 
@@ -76,7 +76,7 @@ def test_lqr_crosses_the_bump_with_20g_and_recovers() -> None:
 
 
 def test_published_pid_falls() -> None:
-    # raw accelerometer pitch cannot see the lean while accelerating (MODEL.md 9)
+    # raw accelerometer pitch cannot see the lean while accelerating (docs/simulator.md 9)
     r = SimRobot(TrialSetup("flat", "pid_published", seed=1))
     r.advance_to(5.0)
     assert r.tipped
@@ -115,7 +115,7 @@ def test_telemetry_fits_the_9600_baud_link() -> None:
 
 
 def test_static_roll_facts_of_the_model() -> None:
-    # MODEL.md 7: a moment balance about the loaded wheel's contact line
+    # docs/simulator.md 7: a moment balance about the loaded wheel's contact line
     p = RobotParams()
     assert p.static_payload_limit_g() == pytest.approx(227.8, abs=0.1)
     assert p.far_wheel_load_n(35.0) == pytest.approx(1.70, abs=0.01)

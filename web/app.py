@@ -450,7 +450,7 @@ def trial_html(rel: str, d: dict[str, Any], extra: dict[str, Any]) -> str:
 
 def nearest_frame(p: Path, t_s: float) -> bytes | None:
     """The JPEG of the camera frame nearest robot time `t_s` (one pass, O(1) memory)."""
-    from analysis.mcapscan import scan_file
+    from recorder.mcapscan import scan_file
 
     try:
         tel = load_trial(p, {contract.TELEMETRY.name}).telemetry

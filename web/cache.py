@@ -28,7 +28,7 @@ class Row:
     rel: str  # path relative to the trials folder, '/'-separated
     size: int
     mtime_ns: int
-    entry: dict[str, Any] | None  # the report entry (SPEC §5) when analysed
+    entry: dict[str, Any] | None  # the report entry (docs/report.md) when analysed
     error: str | None
     finished: bool
 

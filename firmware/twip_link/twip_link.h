@@ -1,4 +1,4 @@
-/* twip_link: the robot side of the TWIP/1 serial protocol (SPEC §2).
+/* twip_link: the robot side of the TWIP/1 serial protocol (docs/protocol.md).
  *
  * Encodes $T, $E and $A frames with the NMEA-style XOR checksum and the
  * shared 0..255 `seq` counter, decodes the one-byte host commands, and

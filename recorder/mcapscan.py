@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import zstandard
 
+from recorder.errors import ScanError
+
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
     0x01,
@@ -38,10 +40,6 @@ _U64 = struct.Struct("<Q")
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
 _CHUNK = struct.Struct("<QQQI")
-
-
-class ScanError(Exception):
-    """Not an MCAP file, or nothing readable in it."""
 
 
 @dataclass

@@ -14,9 +14,11 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from analysis.loader import TrialLoadError, load_trial
+from analysis.loader import load_trial
 from analysis.metrics import MetricParams
 from analysis.report import METRIC_FIELDS, analyse, build_report
+from analysis.trials import expand
+from recorder.errors import TrialLoadError
 
 EPILOG = """\
 examples:
@@ -74,16 +76,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             help=f"(default {f.default})",
         )
     return ap.parse_args(argv)
-
-
-def expand(paths: list[Path]) -> list[Path]:
-    out: list[Path] = []
-    for p in paths:
-        if p.is_dir():
-            out.extend(sorted(p.rglob("*.mcap")))
-        else:
-            out.append(p)
-    return out
 
 
 def _one(

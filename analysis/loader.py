@@ -14,6 +14,7 @@ telemetry's own publish-to-robot-time relation.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -24,15 +25,24 @@ import numpy as np
 import pandas as pd
 
 from recorder import contract
-from recorder.errors import TrialLoadError, os_reason
-from recorder.mcapscan import Scan, ScanError, scan_file
+from recorder.errors import ScanError, TrialLoadError, os_reason
+from recorder.mcapscan import Scan, scan_file
+from recorder.metadata import TrialMetadata
 from recorder.robot_time import robot_seconds, signed_step_ms
 
 
 @dataclass
 class Trial:
+    """One trial file, loaded: a DataFrame per topic on robot time, and its metadata.
+
+    Every frame has `t_s` (robot seconds from the first telemetry sample),
+    `log_time_ns` and `publish_time_ns` (host epoch ns), and the topic's
+    payload fields (docs/file-format.md, "Topics"). A topic the file does not
+    have is an empty DataFrame.
+    """
+
     path: Path
-    metadata: dict[str, dict[str, str]]
+    metadata: dict[str, dict[str, str]]  # the records as recorded, strings
     topics: dict[str, pd.DataFrame]
     warnings: list[str] = field(default_factory=list)
     finished: bool = True
@@ -42,13 +52,40 @@ class Trial:
         """The topic's DataFrame; empty (no rows) when the file has none."""
         return self.topics.get(topic, pd.DataFrame())
 
+    @functools.cached_property
+    def meta(self) -> TrialMetadata:
+        """The metadata records, typed (numbers as numbers)."""
+        return TrialMetadata.parse(self.metadata)
+
     @property
     def trial_meta(self) -> dict[str, str]:
+        """The `trial` record as recorded (strings)."""
         return self.metadata.get(contract.META_TRIAL, {})
 
     @property
     def telemetry(self) -> pd.DataFrame:
+        """`/robot/telemetry`: pitch_deg, pwm_left, pwm_right, seq, t_robot_ms, ..."""
         return self.df(contract.TELEMETRY.name)
+
+    @property
+    def events(self) -> pd.DataFrame:
+        """`/trial/event`: kind, text, status (start, end, disturbance, payload_lift, ...)."""
+        return self.df(contract.TRIAL_EVENT.name)
+
+    @property
+    def robot_events(self) -> pd.DataFrame:
+        """`/robot/event`: the robot's own events (code, text)."""
+        return self.df(contract.ROBOT_EVENT.name)
+
+    @property
+    def pose(self) -> pd.DataFrame:
+        """`/ccu/pose`: the robot's pose from the overhead camera (px, and cm when calibrated)."""
+        return self.df(contract.POSE.name)
+
+    @property
+    def commands(self) -> pd.DataFrame:
+        """`/ccu/command`: every command byte sent to the robot, with source and reason."""
+        return self.df(contract.COMMAND.name)
 
 
 def _decode_json(datas: list[bytes]) -> list[dict[str, Any]]:
@@ -91,13 +128,13 @@ def _anchor_robot_ms(
 def _by_publish(pub: np.ndarray, tel_pub: np.ndarray, tel_t: np.ndarray) -> np.ndarray:
     """Robot seconds of host-timed records, by the telemetry's publish-to-robot relation."""
     if len(tel_pub) == 1:
-        return tel_t[0] + (pub - tel_pub[0]) / 1e9
+        return np.asarray(tel_t[0] + (pub - tel_pub[0]) / 1e9, dtype=float)
     t = np.interp(pub, tel_pub, tel_t)
     lo = pub < tel_pub[0]
     hi = pub > tel_pub[-1]
     t[lo] = tel_t[0] + (pub[lo] - tel_pub[0]) / 1e9
     t[hi] = tel_t[-1] + (pub[hi] - tel_pub[-1]) / 1e9
-    return t
+    return np.asarray(t, dtype=float)
 
 
 def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:

@@ -200,7 +200,7 @@ def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     poly = np.asarray(polyline, dtype=float).reshape(-1, 2)
     if len(poly) == 1:
-        return np.linalg.norm(pts - poly[0], axis=1)
+        return np.asarray(np.linalg.norm(pts - poly[0], axis=1), dtype=float)
     a = poly[:-1][None, :, :]
     b = poly[1:][None, :, :]
     ab = b - a
@@ -209,7 +209,7 @@ def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
     u = np.clip((ap * ab).sum(-1) / denom, 0.0, 1.0)
     proj = a + u[..., None] * ab
     d = np.linalg.norm(pts[:, None, :] - proj, axis=-1)
-    return d.min(axis=1)
+    return np.asarray(d.min(axis=1), dtype=float)
 
 
 def path_error(points_cm: np.ndarray, polyline_cm: np.ndarray) -> PathError | None:
@@ -229,7 +229,7 @@ def px_to_cm(
     if homography is not None:
         h = np.asarray(homography, dtype=float).reshape(3, 3)
         pts = np.stack([x_px, y_px, np.ones_like(x_px)], axis=1) @ h.T
-        return pts[:, :2] / pts[:, 2:3]
+        return np.asarray(pts[:, :2] / pts[:, 2:3], dtype=float)
     if px_per_cm is None or px_per_cm <= 0:
         raise ValueError("no homography and no px_per_cm")
     return np.stack([x_px, y_px], axis=1) / px_per_cm

@@ -1,41 +1,60 @@
 """Per-trial plots as inline SVG: pitch (baseline, band, onset, peak, recovery marked),
 PWM per wheel (lift and both windows shaded), path against the ideal trajectory.
 
-Shared by the HTML report and the web dashboard. Each function takes a loaded
-trial and its analysis and returns an SVG string (no files, no global state).
+Shared by the HTML report and the web dashboard. `pitch_figure`, `pwm_figure`
+and `path_figure` return `matplotlib.figure.Figure` objects (for a notebook:
+`fig.savefig(...)`, or display it); `trial_plots` renders them to SVG strings.
+No pyplot, no backend switch, and the user's `matplotlib.rcParams` are never
+changed: the style is set on each figure, and the one setting that is read at
+save time (`svg.fonttype`) is applied under a lock for the save alone.
 """
 
 from __future__ import annotations
 
 import io
+import threading
 from typing import Any
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from analysis.loader import Trial
 from analysis.metrics import MetricParams
-from analysis.report import TrialAnalysis
+from analysis.trial_metrics import TrialResult
 from recorder import contract
 
-plt.rcParams.update({"svg.fonttype": "none", "font.size": 9, "axes.grid": True, "grid.alpha": 0.3})
+FONT_PT = 9.0
+_save_lock = threading.Lock()
 
 
-def _svg(fig: Figure) -> str:
+def _axes(figsize: tuple[float, float]) -> tuple[Figure, Axes]:
+    fig = Figure(figsize=figsize)
+    ax = fig.add_subplot()
+    ax.grid(True, alpha=0.3)
+    ax.tick_params(labelsize=FONT_PT)
+    return fig, ax
+
+
+def _labels(ax: Axes, x: str, y: str) -> None:
+    ax.set_xlabel(x, fontsize=FONT_PT)
+    ax.set_ylabel(y, fontsize=FONT_PT)
+
+
+def svg(fig: Figure) -> str:
+    """The figure as an inline SVG element (text kept as text)."""
     buf = io.StringIO()
-    fig.savefig(buf, format="svg", bbox_inches="tight")
-    plt.close(fig)
+    with _save_lock, matplotlib.rc_context({"svg.fonttype": "none"}):
+        fig.savefig(buf, format="svg", bbox_inches="tight")
     s = buf.getvalue()
     return s[s.find("<svg") :]
 
 
-def pitch_svg(trial: Trial, a: TrialAnalysis, p: MetricParams) -> str:
+def pitch_figure(trial: Trial, a: TrialResult, p: MetricParams) -> Figure:
+    """Pitch over robot time, with the onset, baseline, peak, band and recovery marked."""
     tel = trial.telemetry
-    fig, ax = plt.subplots(figsize=(7.5, 2.8))
+    fig, ax = _axes((7.5, 2.8))
     t = tel["t_s"].to_numpy()
     ax.plot(t, tel["pitch_deg"], lw=1.0, color="#1f5fa8", label="pitch (telemetry)")
     truth = trial.df(contract.SIM_TRUTH.name)
@@ -76,15 +95,15 @@ def pitch_svg(trial: Trial, a: TrialAnalysis, p: MetricParams) -> str:
             ax.axvline(
                 r.t_recovered_s, color="#2ca02c", lw=1.2, label=f"recovered {r.recovery_s:.2f} s"
             )
-    ax.set_xlabel("robot time (s)")
-    ax.set_ylabel("pitch (°)")
+    _labels(ax, "robot time (s)", "pitch (°)")
     ax.legend(loc="upper right", fontsize=7, ncol=2)
-    return _svg(fig)
+    return fig
 
 
-def pwm_svg(trial: Trial, a: TrialAnalysis, p: MetricParams) -> str:
+def pwm_figure(trial: Trial, a: TrialResult, p: MetricParams) -> Figure:
+    """PWM per wheel over robot time, with the lift and both windows shaded."""
     tel = trial.telemetry
-    fig, ax = plt.subplots(figsize=(7.5, 2.4))
+    fig, ax = _axes((7.5, 2.4))
     ax.plot(tel["t_s"], tel["pwm_left"], lw=0.9, color="#1f77b4", label="PWM left")
     ax.plot(tel["t_s"], tel["pwm_right"], lw=0.9, color="#ff7f0e", label="PWM right")
     if a.pwm is not None:
@@ -104,33 +123,36 @@ def pwm_svg(trial: Trial, a: TrialAnalysis, p: MetricParams) -> str:
             alpha=0.12,
             label="after window",
         )
-    ax.set_xlabel("robot time (s)")
-    ax.set_ylabel("PWM (counts)")
+    _labels(ax, "robot time (s)", "PWM (counts)")
     ax.legend(loc="upper right", fontsize=7, ncol=3)
-    return _svg(fig)
+    return fig
 
 
-def path_svg(a: TrialAnalysis) -> str | None:
-    path = a.extras.get("path_cm")
-    ideal = a.extras.get("ideal_cm")
+def path_figure(a: TrialResult) -> Figure | None:
+    """The robot's path against the ideal trajectory, in arena cm (None: no path)."""
+    path = a.path_cm
+    ideal = a.ideal_cm
     if path is None or ideal is None:
         return None
-    fig, ax = plt.subplots(figsize=(4.2, 4.2))
+    fig, ax = _axes((4.2, 4.2))
     ideal = np.asarray(ideal)
     path = np.asarray(path)
     ax.plot(ideal[:, 0], ideal[:, 1], "o--", color="#555", lw=1, ms=4, label="ideal")
     ax.plot(path[:, 0], path[:, 1], color="#d62728", lw=1.2, label="robot (camera)")
     ax.set_aspect("equal")
     ax.invert_yaxis()  # arena cm as the camera sees it
-    ax.set_xlabel("x (cm)")
-    ax.set_ylabel("y (cm)")
+    _labels(ax, "x (cm)", "y (cm)")
     ax.legend(fontsize=7)
-    return _svg(fig)
+    return fig
 
 
-def trial_plots(trial: Trial, a: TrialAnalysis, p: MetricParams) -> dict[str, Any]:
-    out: dict[str, Any] = {"pitch": pitch_svg(trial, a, p), "pwm": pwm_svg(trial, a, p)}
-    ps = path_svg(a)
-    if ps is not None:
-        out["path"] = ps
+def trial_plots(trial: Trial, a: TrialResult, p: MetricParams) -> dict[str, Any]:
+    """Every plot of one trial as SVG strings: `pitch`, `pwm`, and `path` when there is one."""
+    out: dict[str, Any] = {
+        "pitch": svg(pitch_figure(trial, a, p)),
+        "pwm": svg(pwm_figure(trial, a, p)),
+    }
+    pf = path_figure(a)
+    if pf is not None:
+        out["path"] = svg(pf)
     return out

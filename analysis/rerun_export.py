@@ -1,7 +1,7 @@
 """Trial files to Rerun recordings (`twip-report FILES --rerun OUT`), with columnar bulk logging.
 
 Rerun's own MCAP import leaves JSON telemetry undecoded; this converter makes
-it plottable. The layout (shared with the recorder's live view, `recorder.live_view`):
+it plottable. The layout (shared with the recorder's live view, `analysis.live_view`):
 
 | entity | archetype | from |
 |---|---|---|
@@ -53,7 +53,7 @@ def ideal_px(trial_meta: dict[str, dict[str, str]]) -> np.ndarray | None:
         if arena.get("homography"):
             h = np.linalg.inv(np.array(json.loads(arena["homography"]), dtype=float))
             q = np.c_[pts, np.ones(len(pts))] @ h.T
-            return q[:, :2] / q[:, 2:3]
+            return np.asarray(q[:, :2] / q[:, 2:3], dtype=float)
         if arena.get("px_per_cm"):
             return pts * float(arena["px_per_cm"])
     except (ValueError, np.linalg.LinAlgError):
@@ -107,11 +107,9 @@ def _robot_t(trial: Trial, pub: np.ndarray) -> np.ndarray:
         return (pub - pub[0]) / 1e9 if len(pub) else pub
     tp = tel["publish_time_ns"].to_numpy(dtype=float)
     tt = tel["t_s"].to_numpy(dtype=float)
-    return (
-        np.interp(pub.astype(float), tp, tt, left=np.nan, right=np.nan)
-        if len(tp) > 1
-        else (tt[0] + (pub - tp[0]) / 1e9)
-    )
+    if len(tp) > 1:
+        return np.asarray(np.interp(pub.astype(float), tp, tt, left=np.nan, right=np.nan))
+    return np.asarray(tt[0] + (pub - tp[0]) / 1e9, dtype=float)
 
 
 def _export_frames(rr: Any, rec: Any, trial: Trial) -> int:
@@ -156,7 +154,7 @@ def _extrapolate(trial: Trial, pub: np.ndarray) -> np.ndarray:
     tt = tel["t_s"].to_numpy(dtype=float)
     before = tt[0] + (pub - tp[0]) / 1e9
     after = tt[-1] + (pub - tp[-1]) / 1e9
-    return np.where(pub < tp[0], before, after)
+    return np.asarray(np.where(pub < tp[0], before, after), dtype=float)
 
 
 def _export_text(rr: Any, rec: Any, trial: Trial) -> int:

@@ -87,8 +87,9 @@ def latency() -> dict[str, float]:
             "import sys, json; from pathlib import Path; from recorder.session import "
             "RecordOptions, record; r = record(RecordOptions(port='sim', camera='sim', "
             f"scenario='navigation', mission=Path({str(mission)!r}), out=Path({tmp!r}), seed=1, "
-            "status=False)); print(json.dumps({'lat': list(r.ccu.latency_ms), "
-            "'proc': list(r.ccu.process_ms), 'frames': r.ccu.frames, 'dropped': r.ccu.dropped}))"
+            "status=False)); c = r.participants['ccu']; print(json.dumps({'lat': "
+            "list(c.latency_ms), 'proc': list(c.process_ms), 'frames': c.frames, "
+            "'dropped': c.dropped}))"
         )
         out = subprocess.run(
             [sys.executable, "-c", code], capture_output=True, text=True, timeout=300

@@ -22,6 +22,20 @@ ROOT = Path(__file__).resolve().parents[1]
 N = 1000
 
 
+def wait_until_up(proc: subprocess.Popen[bytes], url: str, timeout_s: float = 60) -> None:
+    """Wait for the server to answer; fail clearly if it exits or never does."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"bench_web: twip-web exited with {proc.returncode} at start")
+        try:
+            urllib.request.urlopen(url + "/openapi.json", timeout=5).read()
+            return
+        except OSError:
+            time.sleep(0.1)
+    raise SystemExit(f"bench_web: twip-web did not answer within {timeout_s:.0f} s")
+
+
 def main() -> dict[str, float]:
     samples = sorted((ROOT / "sample_logs").glob("2026*.mcap"))
     with tempfile.TemporaryDirectory() as tmp:
@@ -39,12 +53,7 @@ def main() -> dict[str, float]:
         )
         url = f"http://127.0.0.1:{port}"
         try:
-            for _ in range(100):
-                try:
-                    urllib.request.urlopen(url + "/openapi.json", timeout=5).read()
-                    break
-                except OSError:
-                    time.sleep(0.1)
+            wait_until_up(proc, url)
             t0 = time.perf_counter()
             urllib.request.urlopen(url + "/api/trials", timeout=600).read()
             first = time.perf_counter() - t0

@@ -8,10 +8,8 @@ import sys
 import threading
 from pathlib import Path
 
-from ccu.camera import CameraError
-from ccu.planner import MissionError
-from recorder.session import LinkError, RecordOptions, record
-from recorder.writer import WriteError
+from recorder.errors import TwipError, WriteError
+from recorder.session import RecordOptions, record
 
 EPILOG = """\
 examples:
@@ -129,7 +127,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     if a.recover is not None:
-        from recorder.recover import RecoverError, recover
+        from recorder.errors import RecoverError
+        from recorder.recover import recover
 
         try:
             r = recover(a.recover, a.output)
@@ -154,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         print("twip-record: --duration must be positive", file=sys.stderr)
         return 2
     try:
-        from recorder.protocol import CsvDecoder
+        from recorder.csv_mode import CsvDecoder
 
         columns = tuple(c.strip() for c in a.columns.split(","))
         if a.fmt == "csv":
@@ -204,28 +203,18 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     try:
         res = record(opts, stop)
-    except (LinkError, CameraError, MissionError) as e:
-        print(f"twip-record: {e}", file=sys.stderr)
-        return 2
     except WriteError as e:
         print(f"twip-record: WRITE FAILED: {e}", file=sys.stderr)
         return 1
-    except ValueError as e:
+    except (TwipError, ValueError) as e:
         print(f"twip-record: {e}", file=sys.stderr)
         return 2
     except Exception as e:
         print(f"twip-record: recorder error, trial aborted and robot stopped: {e}", file=sys.stderr)
         return 1
     ln = res.link
-    if res.ccu is not None:
-        st = res.ccu
-        med = sorted(st.process_ms)[len(st.process_ms) // 2] if st.process_ms else 0.0
-        print(
-            f"camera: {st.frames} frames processed, robot seen in {st.robot_seen}, "
-            f"median {med:.1f} ms per frame, {st.dropped} dropped, {len(st.commands)} "
-            f"commands, {st.failsafe_stops} failsafe stops",
-            file=sys.stderr,
-        )
+    for line in res.summaries:
+        print(line, file=sys.stderr)
     print(
         f"{res.path}  [{res.status}] {res.reason}; {res.telemetry} telemetry frames, "
         f"{ln['bad_checksum']} bad checksum, {ln['malformed']} malformed, "

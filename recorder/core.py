@@ -14,9 +14,9 @@ from typing import Any
 
 from recorder import contract
 from recorder.clock import ClockEstimator
+from recorder.csv_mode import CsvDecoder
 from recorder.protocol import (
     CommandAck,
-    CsvDecoder,
     Decoder,
     RobotEvent,
     RobotText,
@@ -69,10 +69,10 @@ class TrialRecorder:
         view: Any = None,
     ) -> None:
         self.writer = writer
-        self.view = view  # a recorder.live_view.LiveView, fed after the file is written
+        self.view: Any = None  # a live view (analysis.live_view.LiveView), fed after the file
         self._first_robot_ms: int | None = None
         if view is not None:
-            view.robot_s = self.robot_s
+            self.attach_view(view)
         self.decoder = decoder
         self.clock = clock or ClockEstimator()
         self.state = LiveState()
@@ -82,6 +82,11 @@ class TrialRecorder:
         self._next_sync_ns: int | None = None
 
     # ------------------------------------------------------------------ input
+    def attach_view(self, view: Any) -> None:
+        """Feed `view` every record after it is written, placed on robot time."""
+        self.view = view
+        view.robot_s = self.robot_s
+
     def feed(self, data: bytes, host_ns: int) -> None:
         for f in self.decoder.feed(data):
             if isinstance(f, RobotText):

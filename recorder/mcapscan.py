@@ -153,7 +153,7 @@ class _Records:
                 scan.data_end_offset = off
             elif op == OP_FOOTER and top:
                 scan.finished = True
-                return nxt
+                return int(nxt)
             off = nxt
         if top and off < end and not scan.finished:
             scan.torn = f"file ends inside a record header at byte {off}"

@@ -12,8 +12,8 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from recorder.errors import RecoverError
-from recorder.mcapscan import Scan, ScanError, scan_file
+from recorder.errors import RecoverError, ScanError
+from recorder.mcapscan import Scan, scan_file
 from recorder.writer import CHUNK_LIMIT, SOFTWARE
 
 
@@ -69,7 +69,7 @@ def recover(path: str | Path, output: str | Path | None = None) -> Recovered:
         raise RecoverError(f"cannot read {src}: {e}") from e
     for name, meta in scan.metadata.items():
         w.add_metadata(name, meta)
-    w.finish()
+    w.finish()  # type: ignore[no-untyped-call,unused-ignore]
     out.close()
     if count == 0:
         dst.unlink(missing_ok=True)

@@ -1,35 +1,44 @@
 """One live recording: link in, trial file out, status line, clean stop.
 
-The link is opened with pyserial's `serial_for_url`, so device paths and URLs
-(`socket://`, `loop://`, `rfc2217://`) all work; `sim` starts the simulated
-robot in this process behind a real pseudo-terminal. Whatever ends the trial
-(duration, Ctrl-C, SIGTERM, an error), `S` is sent to the robot first.
+`record()` composes a trial from parts found by name (recorder/plugins.py):
+the link source (`--port`: a serial device or URL, or a plug-in such as the
+simulated robot), the camera source (`--camera`), and the participants (the
+CCU, the live view). Each is a context manager entered in one `ExitStack`,
+so whatever fails on the way in, what was opened is closed. Whatever ends
+the trial (duration, Ctrl-C, SIGTERM, an error), `S` is sent to the robot
+first.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
-import queue
 import re
 import sys
 import threading
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-import serial
-
-from recorder import contract
+from recorder import contract, plugins
 from recorder.core import TrialRecorder
-from recorder.errors import LinkError
-from recorder.protocol import CsvDecoder, Decoder
-from recorder.writer import SOFTWARE, TrialWriter, WriteError
+from recorder.csv_mode import CsvDecoder
+from recorder.errors import ConfigError, LinkError, WriteError
+from recorder.link import Link, LinkLost
+from recorder.metadata import TrialMeta
+from recorder.mission import Mission
+from recorder.plugins import LinkSource, Participant, TrialContext
+from recorder.protocol import Decoder
+from recorder.status import StatusLine
+from recorder.writer import SOFTWARE, TrialWriter
+
+__all__ = ["LinkError", "RecordOptions", "RecordResult", "next_trial_index", "record"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class RecordOptions:
+    """Everything `twip-record` can be told (docs/report.md lists the options)."""
+
     port: str
     out: Path = Path("trials")
     baud: int = 9600
@@ -50,7 +59,7 @@ class RecordOptions:
     file: Path | None = None
     status: bool | None = None  # None: only on a TTY
     extra_metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    camera: str = "none"  # none, sim, or what cv2.VideoCapture opens
+    camera: str = "none"  # none, a camera plug-in's name (sim), or what OpenCV opens
     mission: Path | None = None
     arena_w_cm: float = 244.0
     arena_h_cm: float = 244.0
@@ -70,7 +79,8 @@ class RecordResult:
     telemetry: int
     link: dict[str, int]
     commands_sent: list[str]
-    ccu: Any = None  # CcuStats when a camera ran
+    participants: dict[str, Any] = field(default_factory=dict)  # name -> its result()
+    summaries: list[str] = field(default_factory=list)  # one line each, for the operator
 
 
 def next_trial_index(out: Path, scenario: str, payload_g: float, controller: str) -> int:
@@ -81,477 +91,234 @@ def next_trial_index(out: Path, scenario: str, payload_g: float, controller: str
     return max(found, default=0) + 1
 
 
-def open_link(port: str, baud: int) -> serial.SerialBase:
-    try:
-        return serial.serial_for_url(port, baudrate=baud, timeout=0.05, write_timeout=0.5)
-    except (serial.SerialException, ValueError, OSError) as e:
-        # pyserial's messages repeat the port and the errno; keep the cause
-        errno_ = getattr(e, "errno", None)
-        reason = os.strerror(errno_) if isinstance(errno_, int) else str(e)
-        raise LinkError(f"cannot open port {port}: {reason}") from e
-
-
-class _Status:
-    """The one-line live status on a TTY."""
-
-    def __init__(self, stream: IO[str], enabled: bool) -> None:
-        self.stream = stream
-        self.enabled = enabled
-        self._last = 0.0
-        self._width = 0
-
-    def update(self, rec: TrialRecorder, t0: float, force: bool = False) -> None:
-        now = time.monotonic()
-        if not self.enabled or (not force and now - self._last < 0.25):
-            return
-        self._last = now
-        el = now - t0
-        st = rec.decoder.stats
-        rate = rec.state.telemetry / el if el > 0 else 0.0
-        pitch = rec.state.last_pitch_deg
-        ptxt = f"{pitch:+6.1f}°" if pitch is not None else "   -  "
-        kib = rec.writer.size_bytes() / 1024
-        line = (
-            f"● REC {el:6.1f} s | telemetry {rate:5.1f} Hz | link errors {st.errors}"
-            f" (lost {st.lost_frames}) | pitch {ptxt} | {kib:7.1f} KiB"
-        )
-        pad = max(0, self._width - len(line))
-        self._width = len(line)
-        self.stream.write("\r" + line + " " * pad)
-        self.stream.flush()
-
-    def done(self) -> None:
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _metadata(opts: RecordOptions, index: int) -> dict[str, str]:
-    return {
-        "scenario": opts.scenario,
-        "payload_g": f"{opts.payload_g:g}",
-        "payload_side": opts.payload_side,
-        "controller": opts.controller,
-        "trial_index": str(index),
-        "robot_id": opts.robot_id or ("twip-sim" if opts.port == "sim" else ""),
-        "source": opts.source or ("sim" if opts.port == "sim" else "robot"),
-        "operator": opts.operator,
-        "notes": opts.note,
-        "software": SOFTWARE,
-    }
-
-
-class LinkLost(Exception):
-    """The link dropped (device gone, socket closed)."""
-
-
-class Link:
-    """The serial link, reopened in place after a drop; writes are thread-safe.
-
-    After `seal()` only `S` may be written: once the recorder is stopping, no
-    late CCU command can follow the stop.
-    """
-
-    def __init__(self, port: str, baud: int) -> None:
-        self.port = port
-        self.baud = baud
-        self._lock = threading.Lock()
-        self._ser: serial.SerialBase | None = open_link(port, baud)
-        self._sealed = False
-
-    @property
-    def connected(self) -> bool:
-        return self._ser is not None
-
-    def read(self) -> bytes:
-        ser = self._ser
-        if ser is None:
-            raise LinkLost("not connected")
-        try:
-            n = ser.in_waiting
-            return bytes(ser.read(n if n > 0 else 1))
-        except (serial.SerialException, OSError, TypeError, ValueError) as e:
-            self._drop()
-            raise LinkLost(str(e) or type(e).__name__) from e
-
-    def write(self, data: bytes) -> bool:
-        with self._lock:
-            ser = self._ser
-            if ser is None or (self._sealed and data != b"S"):
-                return False
-            try:
-                ser.write(data)
-                ser.flush()
-                return True
-            except (serial.SerialException, OSError, TypeError, ValueError):
-                return False
-
-    def seal(self) -> None:
-        with self._lock:
-            self._sealed = True
-
-    def reopen(self) -> bool:
-        try:
-            ser = open_link(self.port, self.baud)
-        except LinkError:
-            return False
-        with self._lock:
-            self._ser = ser
-        return True
-
-    def _drop(self) -> None:
-        with self._lock:
-            ser, self._ser = self._ser, None
-        if ser is not None:
-            with contextlib.suppress(Exception):
-                ser.close()
-
-    def close(self) -> None:
-        self._drop()
-
-
 def record(
     opts: RecordOptions,
     stop: threading.Event | None = None,
     log: IO[str] = sys.stderr,
 ) -> RecordResult:
-    """Record one trial. Raises LinkError / WriteError / ValueError before anything is written."""
-    stop = stop or threading.Event()
-    live: Any = None
-    truth: queue.Queue[dict[str, float]] | None = None
-    port = opts.port
-    duration = opts.duration
-    sim_meta: dict[str, str] | None = None
-    sim_robot: Any = None
-    mission = _mission(opts)
-    if opts.camera == "sim" and port != "sim":
-        raise ValueError(
-            "--camera sim needs --port sim; for a separate simulator use "
-            "'twip-sim serve --camera-port P' and '--camera http://127.0.0.1:P/stream.mjpg'"
-        )
-    if port == "sim":
-        from sim.live import LiveSim, PtyEndpoint
-        from sim.robot import SimRobot, TrialSetup
+    """Record one trial. A part that cannot start raises its `TwipError` before any data."""
+    ctx = TrialContext(opts, log)
+    with ExitStack() as stack:
+        source = stack.enter_context(plugins.link_source(ctx))
+        ctx.mission = _mission(opts, source)
+        camera = plugins.camera_source(ctx)
+        if camera is not None:
+            stack.callback(camera.close)
+            ctx.camera = camera
+        link = stack.enter_context(Link(source.port, opts.baud))
+        opts.out.mkdir(parents=True, exist_ok=True)
+        index, path = _trial_path(opts)
+        writer = TrialWriter(path)
+        stack.callback(lambda: None if writer.closed else writer.abandon())
+        rec = TrialRecorder(writer, _decoder(opts))
+        ctx.path, ctx.recorder, ctx.send = path, rec, _sender(link, ctx.commands)
+        parts = [stack.enter_context(p) for p in plugins.participants(ctx)]
+        trial = _LiveTrial(ctx, source, link, rec, parts, stop or threading.Event())
+        trial.run(_trial_meta(opts, source, index))
+    return trial.result()
 
-        setup = TrialSetup(
-            scenario=opts.scenario,
-            controller=opts.controller,
-            payload_g=opts.payload_g,
-            payload_side=opts.payload_side,
-            seed=opts.seed if opts.seed is not None else int(time.time()) % 100000,
-            baud=opts.baud,
-        )
-        sim_robot = SimRobot(setup)
-        sim_meta = sim_robot.metadata()
-        endpoint = PtyEndpoint()
-        truth = queue.Queue()
-        live = LiveSim(sim_robot, endpoint, truth=truth)
-        port = endpoint.path
-        if duration is None and mission is None:
-            duration = sim_robot.scenario.duration_s
-    source = _camera_source(opts, sim_robot, mission)
-    try:
-        link = Link(port, opts.baud)
-    except LinkError:
-        if live is not None:
-            live.endpoint.close()
-        if source is not None:
-            source.close()
-        raise
-    decoder = Decoder(strict=opts.strict) if opts.fmt == "twip" else CsvDecoder(opts.columns)
-    opts.out.mkdir(parents=True, exist_ok=True)
+
+def _mission(opts: RecordOptions, source: LinkSource) -> Mission | None:
+    if opts.camera == "none":
+        return None
+    if opts.mission is not None:
+        return Mission.load(opts.mission)
+    return source.default_mission
+
+
+def _decoder(opts: RecordOptions) -> Decoder | CsvDecoder:
+    return Decoder(strict=opts.strict) if opts.fmt == "twip" else CsvDecoder(opts.columns)
+
+
+def _trial_path(opts: RecordOptions) -> tuple[int, Path]:
     index = (
         opts.trial
         if opts.trial is not None
         else next_trial_index(opts.out, opts.scenario, opts.payload_g, opts.controller)
     )
-    path = opts.file or opts.out / contract.trial_file_name(
+    name = contract.trial_file_name(
         time.strftime("%Y%m%d-%H%M%S"), opts.scenario, opts.payload_g, opts.controller, index
     )
-    try:
-        writer = TrialWriter(path)
-    except WriteError:
-        link.close()
-        if live is not None:
-            live.endpoint.close()
-        if source is not None:
-            source.close()
-        raise
-    rec = TrialRecorder(writer, decoder, view=_live_view(opts.rerun, path, log))
-    status_line = _Status(log, log.isatty() if opts.status is None else opts.status)
-    commands: list[str] = []
-    ccu: Any = None
-    max_s = sim_robot.scenario.duration_s if (sim_robot is not None and mission) else None
-    status, reason = "ok", "trial complete"
-    write_failed = False
-    t0 = time.monotonic()
-    try:
-        writer.metadata(contract.META_TRIAL, _metadata(opts, index))
-        if sim_meta is not None:
-            writer.metadata(contract.META_SIM, sim_meta)
-        for name, meta in opts.extra_metadata.items():
-            writer.metadata(name, meta)
-        rec.trial_event("start", f"recording {opts.port} at {opts.baud} bit/s", time.time_ns())
-        if live is not None:
-            live.start()
-        if source is not None:
-            ccu = _start_ccu(opts, source, rec, link, commands, mission)
-        while True:
-            end = _should_end(opts, stop, t0, duration, ccu, source, max_s)
-            if end is not None:
-                status, reason = end
-                break
-            try:
-                data = link.read()
-            except LinkLost as e:
-                if not _reconnect(link, rec, stop, t0, duration, str(e)):
-                    reason = "stopped while the link was down"
-                continue
-            now_ns = time.time_ns()
-            if data:
-                rec.feed(data, now_ns)
-            else:
-                rec.tick(now_ns)
-            if truth is not None:
-                _drain_truth(rec, truth, live)
-            status_line.update(rec, t0)
-    except WriteError as e:
-        status, reason, write_failed = "aborted", str(e), True
-        raise
-    except BaseException as e:
-        status, reason = "aborted", f"recorder error: {e!r}"
-        raise
-    finally:
-        # the robot first: S, then everything else
-        link.seal()
-        sent = _send_stop(link, commands)
-        _stop_ccu(ccu, source)
-        try:
-            if not write_failed:
-                _finish(rec, link, sent, status, reason)
-        finally:
-            if not writer.closed:
-                writer.abandon()
-            status_line.update(rec, t0, force=True)
-            status_line.done()
-            if rec.view is not None:
-                rec.view.close()
-                if rec.view.dropped:
-                    print(
-                        f"twip-record: Rerun view: {rec.view.dropped} updates dropped "
-                        "(the viewer was slow); the trial file has everything",
-                        file=log,
-                    )
-            link.close()
-            if live is not None:
-                live.stop()
-                live.endpoint.close()
-    if rec.state.tipped and status == "ok":
-        status = "fell"
-    return RecordResult(
-        path,
-        status,
-        reason,
-        rec.state.telemetry,
-        rec.decoder.stats.as_dict(),
-        commands,
-        ccu.stats if ccu is not None else None,
+    return index, opts.file or opts.out / name
+
+
+def _trial_meta(opts: RecordOptions, source: LinkSource, index: int) -> TrialMeta:
+    return TrialMeta(
+        scenario=opts.scenario,
+        payload_g=opts.payload_g,
+        payload_side=opts.payload_side,
+        controller=opts.controller,
+        trial_index=index,
+        robot_id=opts.robot_id or source.robot_id,
+        source=opts.source or source.source_label,
+        operator=opts.operator,
+        notes=opts.note,
+        software=SOFTWARE,
     )
 
 
-def _should_end(
-    opts: RecordOptions,
-    stop: threading.Event,
-    t0: float,
-    duration: float | None,
-    ccu: Any,
-    source: Any,
-    max_s: float | None,
-) -> tuple[str, str] | None:
-    el = time.monotonic() - t0
-    if ccu is not None:
-        if ccu.complete.is_set():
-            return "ok", "mission complete"
-        if ccu.error is not None:
-            raise ccu.error
-        if source is not None and source.finished and ccu.stats.frames:
-            return "ok", "camera video ended"
-        if max_s is not None and el >= max_s:
-            return "aborted", f"mission not complete after {max_s:g} s"
-    if stop.is_set():
-        if duration is not None and el < duration:
-            return "ok", "stopped by the operator before the set duration"
-        return "ok", "stopped by the operator"
-    if duration is not None and el >= duration:
-        return "ok", f"duration {duration:g} s reached"
-    return None
-
-
-def _reconnect(
-    link: Link,
-    rec: TrialRecorder,
-    stop: threading.Event,
-    t0: float,
-    duration: float | None,
-    why: str,
-) -> bool:
-    """The link dropped: record the gap, reopen with backoff into the same file."""
-    lost_ns = time.time_ns()
-    lost = time.monotonic()
-    rec.connected = False
-    rec.write_stats(lost_ns)
-    rec.trial_event("note", f"link lost: {why}", lost_ns)
-    backoff = 0.05
-    while not stop.is_set():
-        if duration is not None and time.monotonic() - t0 >= duration:
-            return False
-        if link.reopen():
-            gap = time.monotonic() - lost
-            rec.connected = True
-            rec.reconnects += 1
-            rec.decoder.reset()
-            now = time.time_ns()
-            rec.trial_event(
-                "note", f"link back after {gap:.2f} s (reconnect {rec.reconnects})", now
-            )
-            rec.write_stats(now)
-            return True
-        rec.tick(time.time_ns())  # stats (connected: false) and flushing go on
-        stop.wait(backoff)
-        backoff = min(backoff * 2, 0.25)  # opening a missing device is cheap
-    return False
-
-
-def _finish(rec: TrialRecorder, link: Link, sent: bool, status: str, reason: str) -> None:
-    now_ns = time.time_ns()
-    if sent:
-        rec.command("S", "operator", f"recorder stopping: {reason}", now_ns)
-    # read what is still in flight (the ack of S, last telemetry): best effort only,
-    # the file is finished whatever happens here
-    end = time.monotonic() + 0.15
-    while time.monotonic() < end and link.connected:
-        try:
-            data = link.read()
-            if data:
-                rec.feed(data, time.time_ns())
-        except WriteError:
-            raise
-        except Exception:
-            break
-    if rec.state.tipped and status == "ok":
-        status = "fell"
-    rec.finish(time.time_ns(), status, reason)
-
-
-def _live_view(target: str | None, path: Path, log: IO[str]) -> Any:
-    if not target:
-        return None
-    try:
-        from recorder.live_view import LiveView
-
-        view = LiveView(target, recording_id=path.stem)
-    except Exception as e:
-        print(f"twip-record: Rerun view unavailable ({e}); recording without it", file=log)
-        return None
-    if view.url:
-        print(f"twip-record: Rerun view at {view.url}", file=log)
-    return view
-
-
-def _mission(opts: RecordOptions) -> Any:
-    from ccu.planner import NAVIGATION, Mission
-
-    if opts.mission is not None:
-        return Mission.load(opts.mission)
-    if opts.scenario == "navigation" and opts.port == "sim" and opts.camera != "none":
-        return NAVIGATION
-    return None
-
-
-def _camera_source(opts: RecordOptions, sim_robot: Any, mission: Any) -> Any:
-    if opts.camera == "none":
-        return None
-    from ccu.camera import CvSource, RenderSource
-
-    if opts.camera == "sim":
-        from sim.camera import OverheadCamera, Placement, Scene, robot_renderer
-
-        pl = Placement()
-        targets: dict[int, tuple[float, float, float]] = {}
-        if mission is not None and mission.start_cm is not None:
-            pl = Placement(
-                mission.start_cm[0], mission.start_cm[1], mission.start_heading_deg or 0.0
-            )
-        if mission is not None and mission.payload_marker_id is not None:
-            wp = next((w for w in mission.waypoints if "grip" in w.actions), None)
-            if wp is not None:
-                # the payload lies just beyond the pick-up waypoint
-                targets[mission.payload_marker_id] = (wp.x_cm, wp.y_cm - 14.0, 6.0)
-        cam = OverheadCamera(scene=Scene(targets=targets, robot_marker_cm=opts.marker_size_cm))
-        opts.marker_height_cm = opts.marker_height_cm or cam.scene.robot_marker_height_cm
-        return RenderSource(robot_renderer(lambda: sim_robot, cam, pl))
-    return CvSource(opts.camera)
-
-
-def _start_ccu(
-    opts: RecordOptions,
-    source: Any,
-    rec: TrialRecorder,
-    link: Link,
-    commands: list[str],
-    mission: Any,
-) -> Any:
-    from ccu.runner import Ccu, CcuConfig
-
+def _sender(link: Link, commands: list[str]) -> Any:
     def send(cmd: str) -> bool:
         ok = link.write(cmd.encode())
         if ok:
             commands.append(cmd)
         return ok
 
-    def link_ok() -> bool:
-        last = rec.state.last_telemetry_ns
-        return last is not None and time.time_ns() - last < 500_000_000
-
-    hc = None
-    if opts.marker_height_cm:
-        hc = (-1.0, -1.0, opts.camera_height_cm)  # centre: the frame's own
-    cfg = CcuConfig(
-        opts.arena_w_cm,
-        opts.arena_h_cm,
-        opts.marker_size_cm,
-        opts.robot_marker_id,
-        hc,
-        opts.marker_height_cm or 25.0,
-        px_per_cm=opts.px_per_cm,
-    )
-    ccu = Ccu(
-        source, rec, send, cfg, mission, pitch=lambda: rec.state.last_pitch_deg, link_ok=link_ok
-    )
-    ccu.start()
-    return ccu
+    return send
 
 
-def _stop_ccu(ccu: Any, source: Any) -> None:
-    if ccu is not None:
-        ccu.stop()
-    if source is not None:
-        source.close()
+class _LiveTrial:
+    """The loop of one recording, from the start event to the finished file."""
 
+    def __init__(
+        self,
+        ctx: TrialContext,
+        source: LinkSource,
+        link: Link,
+        rec: TrialRecorder,
+        parts: list[Participant],
+        stop: threading.Event,
+    ) -> None:
+        self.ctx, self.opts = ctx, ctx.options
+        self.source, self.link, self.rec, self.parts, self.stop = source, link, rec, parts, stop
+        self.duration = self.opts.duration
+        if self.duration is None and ctx.mission is None:
+            self.duration = source.default_duration_s
+        tty = ctx.log.isatty() if self.opts.status is None else self.opts.status
+        self.status_line = StatusLine(ctx.log, tty)
+        self.status, self.reason = "ok", "trial complete"
+        self.t0 = time.monotonic()
 
-def _send_stop(link: Link, commands: list[str]) -> bool:
-    ok = link.write(b"S")
-    if ok:
-        commands.append("S")
-    return ok
-
-
-def _drain_truth(rec: TrialRecorder, truth: queue.Queue[dict[str, float]], live: Any) -> None:
-    """In-process sim: ground truth comes straight from the model (not over the link)."""
-    while True:
+    def run(self, meta: TrialMeta) -> None:
+        rec, write_failed = self.rec, False
         try:
-            tr = truth.get_nowait()
-        except queue.Empty:
-            return
-        t_ns = live.epoch_ns + int(tr["t_s"] * 1e9)
-        rec.writer.write(contract.SIM_TRUTH.name, tr, t_ns, t_ns)
+            rec.writer.metadata(contract.META_TRIAL, meta.to_record())
+            for name, m in {**self.source.metadata(), **self.opts.extra_metadata}.items():
+                rec.writer.metadata(name, m)
+            text = f"recording {self.opts.port} at {self.opts.baud} bit/s"
+            rec.trial_event("start", text, time.time_ns())
+            self.source.start()
+            for p in self.parts:
+                p.start(self.ctx)
+            self._loop()
+        except WriteError as e:
+            self.status, self.reason, write_failed = "aborted", str(e), True
+            raise
+        except BaseException as e:
+            self.status, self.reason = "aborted", f"recorder error: {e!r}"
+            raise
+        finally:
+            self._end(write_failed)
+
+    def _loop(self) -> None:
+        while (end := self._should_end()) is None:
+            try:
+                data = self.link.read()
+            except LinkLost as e:
+                if not self._reconnect(str(e)):
+                    self.reason = "stopped while the link was down"
+                continue
+            now_ns = time.time_ns()
+            if data:
+                self.rec.feed(data, now_ns)
+            else:
+                self.rec.tick(now_ns)
+            self.source.poll(self.rec)
+            self.status_line.update(self.rec, self.t0)
+        self.status, self.reason = end
+
+    def _should_end(self) -> tuple[str, str] | None:
+        for p in self.parts:
+            if (end := p.check()) is not None:
+                return end
+        el = time.monotonic() - self.t0
+        max_s = self.source.max_mission_s
+        if self.ctx.mission is not None and max_s is not None and el >= max_s:
+            return "aborted", f"mission not complete after {max_s:g} s"
+        if self.stop.is_set():
+            if self.duration is not None and el < self.duration:
+                return "ok", "stopped by the operator before the set duration"
+            return "ok", "stopped by the operator"
+        if self.duration is not None and el >= self.duration:
+            return "ok", f"duration {self.duration:g} s reached"
+        return None
+
+    def _reconnect(self, why: str) -> bool:
+        """The link dropped: record the gap, reopen with backoff into the same file."""
+        rec, lost_ns, lost = self.rec, time.time_ns(), time.monotonic()
+        rec.connected = False
+        rec.write_stats(lost_ns)
+        rec.trial_event("note", f"link lost: {why}", lost_ns)
+        backoff = 0.05
+        while not self.stop.is_set():
+            if self.duration is not None and time.monotonic() - self.t0 >= self.duration:
+                return False
+            if self.link.reopen():
+                gap = time.monotonic() - lost
+                rec.connected = True
+                rec.reconnects += 1
+                rec.decoder.reset()
+                now = time.time_ns()
+                rec.trial_event(
+                    "note", f"link back after {gap:.2f} s (reconnect {rec.reconnects})", now
+                )
+                rec.write_stats(now)
+                return True
+            rec.tick(time.time_ns())  # stats (connected: false) and flushing go on
+            self.stop.wait(backoff)
+            backoff = min(backoff * 2, 0.25)  # opening a missing device is cheap
+        return False
+
+    def _end(self, write_failed: bool) -> None:
+        """The robot first: S; then the participants stop; then the file is finished."""
+        self.link.seal()
+        sent = self.ctx.send("S")
+        for p in self.parts:
+            p.stop()
+        try:
+            if not write_failed:
+                self._finish(sent)
+        finally:
+            self.status_line.update(self.rec, self.t0, force=True)
+            self.status_line.done()
+
+    def _finish(self, sent: bool) -> None:
+        rec = self.rec
+        if sent:
+            rec.command("S", "operator", f"recorder stopping: {self.reason}", time.time_ns())
+        # read what is still in flight (the ack of S, last telemetry): best effort only,
+        # the file is finished whatever happens here
+        end = time.monotonic() + 0.15
+        while time.monotonic() < end and self.link.connected:
+            try:
+                data = self.link.read()
+                if data:
+                    rec.feed(data, time.time_ns())
+            except WriteError:
+                raise
+            except Exception:  # the link or the decoding failed: the file ends here
+                break
+        status = "fell" if rec.state.tipped and self.status == "ok" else self.status
+        rec.finish(time.time_ns(), status, self.reason)
+
+    def result(self) -> RecordResult:
+        status = "fell" if self.rec.state.tipped and self.status == "ok" else self.status
+        return RecordResult(
+            self.rec.writer.path,
+            status,
+            self.reason,
+            self.rec.state.telemetry,
+            self.rec.decoder.stats.as_dict(),
+            self.ctx.commands,
+            {p.name: p.result() for p in self.parts},
+            [s for p in self.parts if (s := p.summary())],
+        )
+
+
+def check_camera_option(opts: RecordOptions) -> None:
+    """`--camera sim` needs the simulated robot in this process."""
+    if opts.camera == "sim" and opts.port != "sim":
+        raise ConfigError(
+            "--camera sim needs --port sim; for a separate simulator use "
+            "'twip-sim serve --camera-port P' and '--camera http://127.0.0.1:P/stream.mjpg'"
+        )

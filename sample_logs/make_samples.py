@@ -39,17 +39,18 @@ SEED = 2026
 UNFINISHED = "unfinished_speed_bump_20g_lqr.mcap"
 
 
-def trials() -> None:
-    for old in HERE.glob("*.mcap"):
+def trials(out: Path = HERE, jobs: int | None = None) -> None:
+    """Write the sample trials into `out` (byte for byte the same on the same software)."""
+    for old in out.glob("*.mcap"):
         old.unlink()
     specs = []
     for i, (sc, pg, ctrl, n) in enumerate(SET):
-        specs += matrix_specs(HERE, n, SEED + i, [sc], [pg], [ctrl])
-    run_specs(specs, jobs=os.cpu_count())
+        specs += matrix_specs(out, n, SEED + i, [sc], [pg], [ctrl])
+    run_specs(specs, jobs=jobs or os.cpu_count())
     # a file as a killed recorder leaves it: cut in the middle of its data
     src = next(s.path for s in specs if "speed_bump_20g_lqr" in s.path.name)
     data = src.read_bytes()
-    (HERE / UNFINISHED).write_bytes(data[: int(len(data) * 0.6)])
+    (out / UNFINISHED).write_bytes(data[: int(len(data) * 0.6)])
 
 
 def golden() -> None:

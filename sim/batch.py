@@ -22,12 +22,12 @@ import numpy as np
 
 from recorder import contract
 from recorder.core import TrialRecorder
+from recorder.metadata import TrialMeta
 from recorder.protocol import Decoder
 from recorder.writer import SOFTWARE, TrialWriter
 from sim.robot import SimRobot, TrialSetup
 
 EPOCH_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: batch files' host clock
-TRUTH_STRIDE = 1  # every 10 ms block -> 100 Hz
 
 
 @dataclass(frozen=True)
@@ -66,21 +66,19 @@ def simulate_trial(spec: TrialSpec, extra_s: float = 1.0) -> TrialOutcome:
     rec = TrialRecorder(writer, Decoder())
     s = spec.setup
     epoch = spec.epoch_ns
-    writer.metadata(
-        contract.META_TRIAL,
-        {
-            "scenario": s.scenario,
-            "payload_g": f"{s.payload_g:g}",
-            "payload_side": s.payload_side,
-            "controller": s.controller,
-            "trial_index": str(spec.trial_index),
-            "robot_id": "twip-sim",
-            "source": "sim",
-            "operator": "twip-sim matrix",
-            "notes": robot.scenario.description,
-            "software": SOFTWARE,
-        },
+    meta = TrialMeta(
+        scenario=s.scenario,
+        payload_g=s.payload_g,
+        payload_side=s.payload_side,
+        controller=s.controller,
+        trial_index=spec.trial_index,
+        robot_id="twip-sim",
+        source="sim",
+        operator="twip-sim matrix",
+        notes=robot.scenario.description,
+        software=SOFTWARE,
     )
+    writer.metadata(contract.META_TRIAL, meta.to_record())
     writer.metadata(contract.META_SIM, robot.metadata())
     rec.trial_event("start", f"simulated trial, seed {s.seed}", epoch)
     duration = robot.scenario.duration_s

@@ -242,7 +242,7 @@ def view_of(x_m: float, y_m: float, yaw_rad: float, pitch_rad: float, pl: Placem
 def robot_renderer(
     get_robot: Callable[[], object], camera: OverheadCamera, pl: Placement
 ) -> Callable[[], tuple[np.ndarray, bytes]]:
-    """A render function for `ccu.camera.RenderSource` from a live `SimRobot`."""
+    """A render function for `recorder.camera.RenderSource` from a live `SimRobot`."""
     from sim import kernel as K
 
     def render() -> tuple[np.ndarray, bytes]:

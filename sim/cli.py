@@ -127,7 +127,7 @@ def serve(a: argparse.Namespace) -> int:
     signal.signal(signal.SIGUSR1, lambda _s, _f: sim.reboot())  # a robot reboot, for tests
     mjpeg = None
     if a.camera_port is not None:
-        from ccu.planner import NAVIGATION
+        from recorder.mission import NAVIGATION
         from sim.camera import OverheadCamera, Placement, robot_renderer
         from sim.mjpeg import MjpegServer
 

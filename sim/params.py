@@ -97,7 +97,6 @@ class LqrWeights:
 
 # The paper's gains, applied as u = -K x on duty (sign as published).
 PUBLISHED_K = (11.4, 45.0, 100.0, 2.5)
-PUBLISHED_Q = (1.0, 1.0, 500.0, 10.0)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from recorder import protocol
+from recorder import contract, protocol
 from sim import kernel as K
 from sim.ground import PathTable, bump_path
 from sim.lqr import design_lqr
@@ -279,15 +279,12 @@ class SimRobot:
             out.append(self._out.popleft())
         return out
 
-    def pending_output(self) -> int:
-        return len(self._out)
-
     # ------------------------------------------------------------------ commands
     def command(self, c: str) -> None:
         """A command byte received from the link (or the operator's script)."""
         x = self.x
         pr = self.params
-        if c not in "FBLRSGOUD" or len(c) != 1:
+        if c not in contract.COMMANDS:
             return
         if c in "FBLRS":
             x[K.V_TGT] = {"F": pr.v_drive, "B": -pr.v_drive}.get(c, 0.0)

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 
-from analysis.accuracy import study
+# the study runs the simulator and the analysis together, so it lives with the
+# benchmarks (no library package may import both)
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+from accuracy_study import study
 
 
 def test_sampling_cost_at_25_hz_is_within_the_stated_bound() -> None:

@@ -58,3 +58,19 @@ def test_unfinished_sample_reports_with_a_warning(name: str) -> None:
     (t,) = [t for t in golden["trials"] if t["file"].endswith(name)]
     assert any("unfinished" in w for w in t["warnings"])
     assert t["success"] is False and t["peak_pitch_deg"] is not None
+
+
+def test_samples_regenerate_byte_for_byte(tmp_path: Any) -> None:
+    """The committed samples are what `make_samples.py` writes today, byte for byte."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_samples", SAMPLES / "make_samples.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.trials(tmp_path, jobs=2)
+    made = {p.name: p.read_bytes() for p in tmp_path.glob("*.mcap")}
+    committed = {p.name: p.read_bytes() for p in SAMPLES.glob("*.mcap")}
+    assert sorted(made) == sorted(committed)
+    differ = [n for n in made if made[n] != committed[n]]
+    assert not differ, f"regenerated samples differ: {differ}"

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
+from recorder.csv_mode import CsvDecoder
 from recorder.protocol import (
     MAX_LINE,
     CommandAck,
-    CsvDecoder,
     Decoder,
     RobotEvent,
     RobotText,

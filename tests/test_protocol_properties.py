@@ -6,9 +6,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from recorder.csv_mode import CsvDecoder
 from recorder.protocol import (
     CommandAck,
-    CsvDecoder,
     Decoder,
     RobotEvent,
     RobotText,

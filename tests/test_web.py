@@ -7,10 +7,12 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 
+import web.cache
 from recorder import contract
 from recorder.writer import TrialWriter
 from web.app import create_app
@@ -151,18 +153,60 @@ def test_broken_file_page_is_not_a_server_error(client: TestClient) -> None:
     assert client.get("/api/trials/broken.mcap").json()["status"] == "broken"
 
 
-def test_new_files_appear_without_a_restart_and_the_cache_is_used(
-    client: TestClient, trials: Path
-) -> None:
-    n = client.get("/api/trials").json()["count"]
-    w = TrialWriter(trials / "new.mcap")
+def _write_trial(path: Path, frames: int) -> None:
+    w = TrialWriter(path)
     w.metadata("trial", {"scenario": "flat", "controller": "lqr", "payload_g": "0"})
-    for i in range(60):
+    for i in range(frames):
         msg = {"t_robot_ms": i * 40, "seq": i, "pitch_deg": 0.0, "pwm_left": 0, "pwm_right": 0}
         w.write(contract.TELEMETRY.name, msg, i * 40_000_000 + 1, i * 40_000_000 + 1)
     w.close()
-    assert client.get("/api/trials").json()["count"] == n + 1
+
+
+def test_new_files_appear_without_a_restart_and_the_cache_is_used(
+    client: TestClient, trials: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    loaded: list[str] = []  # every file the cache reads, broken ones included
+    analysed: list[str] = []
+    real_load, real_analyse = web.cache.load_trial, web.cache.analyse
+
+    def load_spy(path: Any, *args: Any, **kw: Any) -> Any:
+        loaded.append(Path(path).relative_to(trials).as_posix())
+        return real_load(path, *args, **kw)
+
+    def analyse_spy(trial: Any, *args: Any, **kw: Any) -> Any:
+        analysed.append(Path(trial.path).relative_to(trials).as_posix())
+        return real_analyse(trial, *args, **kw)
+
+    monkeypatch.setattr(web.cache, "load_trial", load_spy)
+    monkeypatch.setattr(web.cache, "analyse", analyse_spy)
+
+    first = client.get("/api/trials").json()
+    files = sorted(t["file"] for t in first["trials"])
+    assert sorted(loaded) == files and "broken.mcap" in loaded  # each file read once
+    assert sorted(analysed) == sorted(f for f in files if f != "broken.mcap")
+    loaded.clear()
+    analysed.clear()
+
+    assert client.get("/api/trials").json() == first  # the same answer, from the cache
+    client.get("/")
+    assert loaded == [] and analysed == []
+    # a restarted dashboard reads the SQLite file, not the trials
     assert (trials / ".twip-cache.sqlite").exists()
+    assert TestClient(create_app(trials)).get("/api/trials").json() == first
+    assert loaded == [] and analysed == []
+
+    _write_trial(trials / "new.mcap", 60)  # appears without a restart, analysed once
+    assert client.get("/api/trials").json()["count"] == first["count"] + 1
+    assert client.get("/api/trials").json()["count"] == first["count"] + 1
+    assert loaded == ["new.mcap"] and analysed == ["new.mcap"]
+
+    _write_trial(trials.parent / "longer.mcap", 90)  # a file that changes is analysed again, once
+    os.replace(trials.parent / "longer.mcap", trials / "new.mcap")
+    size = (trials / "new.mcap").stat().st_size
+    for _ in range(2):
+        new = next(t for t in client.get("/api/trials").json()["trials"] if t["file"] == "new.mcap")
+        assert new["size"] == size
+    assert loaded == analysed == ["new.mcap", "new.mcap"]
 
 
 def test_openapi_schema(client: TestClient) -> None:

@@ -122,7 +122,7 @@ class TrialCache:
         try:
             trial = load_trial(self.root / rel)
             finished = trial.finished
-            entry = analyse(trial, self.params).entry
+            entry = analyse(trial, self.params).as_dict()
             entry["file"] = rel
         except TrialLoadError as e:
             error = str(e)
@@ -144,10 +144,3 @@ class TrialCache:
             )
             self._db.commit()
         return row
-
-    def row(self, rel: str) -> Row | None:
-        return next((r for r in self.rows() if r.rel == rel), None)
-
-    def close(self) -> None:
-        with self._lock:
-            self._db.close()

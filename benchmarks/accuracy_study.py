@@ -8,7 +8,7 @@ are computed (same definitions, same onset: the true first contact) on
 - the Kalman estimate at 1 kHz (the estimator's cost alone),
 - the estimate sampled at the telemetry rate (what a trial file holds).
 
-    python -m analysis.accuracy --trials 10 --rates 25,50,100,200
+    python benchmarks/accuracy_study.py --trials 10 --rates 25,50,100,200
 
 Results are in docs/metrics.md; the bound they support is the one
 `twip-report` warns about (MetricParams.low_rate_hz).

@@ -194,3 +194,57 @@ class LiveView:
             self._proc.kill()
             self._proc.join(timeout=2)
         self._q.cancel_join_thread()  # never wait at exit for a pipe nobody reads
+
+
+class RerunParticipant:
+    """The `rerun` participant: `--rerun TARGET` shows the trial live in a Rerun viewer.
+
+    The view is optional: when it cannot start, the trial is recorded without
+    it and the operator is told why.
+    """
+
+    name = "rerun"
+
+    def __init__(self, view: LiveView) -> None:
+        self.view = view
+
+    @classmethod
+    def for_trial(cls, ctx: Any) -> RerunParticipant | None:
+        target = ctx.options.rerun
+        if not target:
+            return None
+        try:
+            view = LiveView(target, recording_id=ctx.path.stem if ctx.path else None)
+        except Exception as e:
+            print(f"twip-record: Rerun view unavailable ({e}); recording without it", file=ctx.log)
+            return None
+        if view.url:
+            print(f"twip-record: Rerun view at {view.url}", file=ctx.log)
+        ctx.recorder.attach_view(view)
+        return cls(view)
+
+    def start(self, ctx: Any) -> None:
+        pass
+
+    def check(self) -> tuple[str, str] | None:
+        return None
+
+    def stop(self) -> None:
+        pass
+
+    def result(self) -> dict[str, int]:
+        return {"offered": self.view.offered, "dropped": self.view.dropped}
+
+    def summary(self) -> str | None:
+        if not self.view.dropped:
+            return None
+        return (
+            f"twip-record: Rerun view: {self.view.dropped} updates dropped "
+            "(the viewer was slow); the trial file has everything"
+        )
+
+    def __enter__(self) -> RerunParticipant:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.view.close()

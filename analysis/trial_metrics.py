@@ -1,0 +1,310 @@
+"""One trial's metrics (docs/metrics.md): `analyse(trial) -> TrialResult`.
+
+The per-condition statistics and the controller comparisons over many
+trials are in `analysis.report`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from analysis import metrics as M
+from analysis.loader import Trial, clock_drift_ppm
+from recorder import contract
+from recorder.errors import TrialLoadError
+from recorder.metadata import TrialMeta
+
+# The trial fields that carry a number and get statistics per condition.
+METRIC_FIELDS = (
+    "onset_s",
+    "peak_pitch_deg",
+    "peak_pitch_signed_deg",
+    "peak_time_s",
+    "recovery_s",
+    "recovery_from_peak_s",
+    "pwm_loaded_increase_pct",
+    "pwm_asymmetry_pct",
+    "path_error_mean_cm",
+    "path_error_rms_cm",
+    "path_error_max_cm",
+    "telemetry_rate_hz",
+    "lost_frames",
+)
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """Every metric of one trial, and what its plots need. `None`: does not apply.
+
+    Times are seconds of robot time from the trial's first telemetry sample.
+    `as_dict()` is the trial's row of the JSON report (docs/report.md).
+    """
+
+    file: str
+    meta: TrialMeta
+    meta_fields: Mapping[str, Any]  # the report row's trial metadata, as recorded
+    success: bool | None
+    tip_over: bool | None
+    recovered: bool | None
+    onset_s: float | None
+    peak_pitch_deg: float | None
+    peak_pitch_signed_deg: float | None
+    peak_time_s: float | None
+    recovery_s: float | None
+    recovery_from_peak_s: float | None
+    pwm_loaded_increase_pct: float | None
+    pwm_asymmetry_pct: float | None
+    path_error_mean_cm: float | None
+    path_error_rms_cm: float | None
+    path_error_max_cm: float | None
+    telemetry_rate_hz: float | None
+    lost_frames: int | None
+    warnings: tuple[str, ...]
+    onset: M.Onset | None = None
+    peak: M.Peak | None = None
+    recovery: M.Recovery | None = None
+    pwm: M.PwmAsymmetry | None = None
+    path_cm: npt.NDArray[np.float64] | None = None  # the robot's path, arena cm
+    ideal_cm: npt.NDArray[np.float64] | None = None  # the plan's polyline, arena cm
+
+    def as_dict(self) -> dict[str, Any]:
+        """The trial's row of the JSON report, in the report's field order."""
+        row: dict[str, Any] = {"file": self.file, **self.meta_fields}
+        for k in ("success", "tip_over", "recovered", *METRIC_FIELDS):
+            row[k] = getattr(self, k)
+        row["warnings"] = list(self.warnings)
+        return row
+
+
+@dataclass
+class _Work:
+    """The result while it is being computed."""
+
+    entry: dict[str, Any]
+    onset: M.Onset | None = None
+    peak: M.Peak | None = None
+    recovery: M.Recovery | None = None
+    pwm: M.PwmAsymmetry | None = None
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+def _events(trial: Trial, kind: str) -> list[float]:
+    df = trial.df(contract.TRIAL_EVENT.name)
+    if df.empty or "kind" not in df.columns:
+        return []
+    return [float(t) for t in df.loc[df["kind"] == kind, "t_s"]]
+
+
+def _robot_events(trial: Trial, code: str) -> list[float]:
+    df = trial.df(contract.ROBOT_EVENT.name)
+    if df.empty or "code" not in df.columns:
+        return []
+    return [float(t) for t in df.loc[df["code"] == code, "t_s"]]
+
+
+def _end_status(trial: Trial) -> str | None:
+    df = trial.df(contract.TRIAL_EVENT.name)
+    if df.empty or "kind" not in df.columns:
+        return None
+    end = df.loc[df["kind"] == "end"]
+    if end.empty or "status" not in end.columns:
+        return None
+    v = end["status"].iloc[-1]
+    return str(v) if isinstance(v, str) else None
+
+
+def analyse(trial: Trial, params: M.MetricParams | None = None) -> TrialResult:
+    """Every metric of docs/metrics.md for one loaded trial.
+
+    Raises `TrialLoadError` when the trial has no telemetry at all.
+    """
+    p = params or M.MetricParams()
+    entry: dict[str, Any] = {k: None for k in ("success", "tip_over", "recovered")}
+    entry.update({k: None for k in METRIC_FIELDS})
+    entry["warnings"] = list(trial.warnings)
+    out = _Work(entry)
+    _measure(out, trial, p)
+    meta = trial.meta.trial
+    return TrialResult(
+        file=str(trial.path),
+        meta=meta,
+        meta_fields=MappingProxyType(meta.report_fields(trial.trial_meta)),
+        warnings=tuple(entry.pop("warnings")),
+        onset=out.onset,
+        peak=out.peak,
+        recovery=out.recovery,
+        pwm=out.pwm,
+        path_cm=out.extras.get("path_cm"),
+        ideal_cm=out.extras.get("ideal_cm"),
+        **entry,
+    )
+
+
+def _measure(out: _Work, trial: Trial, p: M.MetricParams) -> None:
+    entry = out.entry
+    warnings = entry["warnings"]
+    meta = trial.trial_meta
+    tel = trial.telemetry
+    if tel.empty:
+        raise TrialLoadError("no telemetry in the file", trial.path)
+    t = tel["t_s"].to_numpy(dtype=float)
+    th = tel["pitch_deg"].to_numpy(dtype=float)
+    rate = M.telemetry_rate_hz(t)
+    entry["telemetry_rate_hz"] = rate
+    # lost frames: the recorder's own count (it saw every seq), else seq gaps here
+    ls = trial.df(contract.LINK_STATS.name)
+    if not ls.empty and "lost_frames" in ls.columns:
+        entry["lost_frames"] = int(ls["lost_frames"].iloc[-1])
+    else:
+        seq = tel["seq"].to_numpy(dtype=np.int64)
+        entry["lost_frames"] = int(((np.diff(seq) - 1) % 256).sum()) if len(seq) > 1 else 0
+    if entry["lost_frames"]:
+        warnings.append(f"{entry['lost_frames']} telemetry/robot frames lost on the link")
+    if rate is not None and rate < p.low_rate_hz:
+        warnings.append(
+            f"telemetry rate {rate:.1f} Hz is below {p.low_rate_hz:g} Hz: sampling alone may "
+            f"move the recovery time by more than 0.05 s (about ±{1 / rate:.2f} s here) and "
+            "the peak pitch by more than 0.25° (docs/metrics.md)"
+        )
+    drift = clock_drift_ppm(trial)
+    if drift is not None and abs(drift) > 1000:
+        warnings.append(f"robot clock drifts {drift:+.0f} ppm against the host")
+    # tip-over and success
+    tip = M.tipped(th, p) or bool(_robot_events(trial, "TIP")) or bool(_events(trial, "tip_over"))
+    entry["tip_over"] = tip
+    status = _end_status(trial)
+    completed = status == "ok"
+    if meta.get("scenario") == "navigation":
+        plan = trial.meta.plan
+        n_wp = len(plan.waypoints_cm) if plan is not None else 0
+        completed = n_wp > 0 and len(_events(trial, "waypoint_reached")) >= n_wp
+    if status is None:
+        warnings.append("no end event: the trial did not finish normally")
+    entry["success"] = (not tip) and completed
+    # disturbance response
+    _disturbance(out, t, th, trial, p)
+    _pwm(out, tel, t, trial, p)
+    _path(out, trial)
+
+
+def _disturbance(
+    out: _Work, t: np.ndarray, th: np.ndarray, trial: Trial, p: M.MetricParams
+) -> None:
+    entry, warnings = out.entry, out.entry["warnings"]
+    ev = _events(trial, "disturbance")
+    if ev:
+        onset = M.Onset(ev[0], "event")
+    else:
+        d = M.detect_onset(t, th, p)
+        if d is None:
+            warnings.append(
+                "no disturbance event and none detected: peak and recovery not computed"
+            )
+            return
+        onset = M.Onset(d, "detected")
+        warnings.append(f"disturbance onset detected from pitch at t = {d:.2f} s (no event)")
+    out.onset = onset
+    entry["onset_s"] = onset.t_s
+    ref = M.baseline(t, th, onset.t_s, p)
+    if ref is None:
+        warnings.append("no telemetry in the baseline window before the onset: peak not computed")
+        return
+    pk = M.peak_deviation(t, th, onset.t_s, ref, p)
+    if pk is None:
+        warnings.append("no telemetry after the onset: peak not computed")
+        return
+    out.peak = pk
+    entry["peak_pitch_deg"] = pk.magnitude_deg
+    entry["peak_pitch_signed_deg"] = pk.signed_deg
+    entry["peak_time_s"] = pk.t_s
+    rec = M.recovery(t, th, onset.t_s, pk, p)
+    out.recovery = rec
+    entry["recovered"] = rec.recovered
+    entry["recovery_s"] = rec.recovery_s
+    entry["recovery_from_peak_s"] = rec.from_peak_s
+    if not rec.recovered:
+        warnings.append(f"recovery censored: {rec.reason}")
+
+
+def _pwm(out: _Work, tel: Any, t: np.ndarray, trial: Trial, p: M.MetricParams) -> None:
+    lifts = _events(trial, "payload_lift") or _robot_events(trial, "LIFT")
+    if not lifts:
+        return
+    side = trial.trial_meta.get("payload_side") or "right"
+    res = M.pwm_asymmetry(
+        t,
+        tel["pwm_left"].to_numpy(dtype=float),
+        tel["pwm_right"].to_numpy(dtype=float),
+        lifts[0],
+        side,
+        p,
+    )
+    out.pwm = res
+    out.entry["pwm_loaded_increase_pct"] = res.loaded_increase_pct
+    out.entry["pwm_asymmetry_pct"] = res.asymmetry_pct
+    out.entry["warnings"].extend(res.reasons)
+
+
+def _arena_to_cm(trial: Trial, pose: Any) -> npt.NDArray[np.float64] | None:
+    if {"x_cm", "y_cm"} <= set(pose.columns) and pose["x_cm"].notna().all():
+        out: npt.NDArray[np.float64] = pose[["x_cm", "y_cm"]].to_numpy(dtype=float)
+        return out
+    arena = trial.meta.arena
+    if arena is None:
+        return None
+    xs = pose["x_px"].to_numpy(dtype=float)
+    ys = pose["y_px"].to_numpy(dtype=float)
+    if arena.homography is not None:
+        return M.px_to_cm(xs, ys, homography=np.array(arena.homography))
+    if arena.px_per_cm:
+        return M.px_to_cm(xs, ys, px_per_cm=float(arena.px_per_cm))
+    mk = trial.df(contract.MARKERS.name)
+    if mk.empty or not arena.marker_size_cm:
+        return None
+    sides = []
+    for ms in mk["markers"]:
+        for m in ms:
+            if m.get("id") == arena.robot_marker_id:
+                c = np.asarray(m["corners_px"], dtype=float)
+                sides.append(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1).mean())
+    if not sides:
+        return None
+    return M.px_to_cm(xs, ys, px_per_cm=float(np.median(sides)) / float(arena.marker_size_cm))
+
+
+def _path(out: _Work, trial: Trial) -> None:
+    plan = trial.meta.plan
+    pose = trial.df(contract.POSE.name)
+    if plan is None or pose.empty:
+        return
+    warnings = out.entry["warnings"]
+    if plan.problems:
+        warnings.append(f"plan metadata: {'; '.join(plan.problems)}: path error not computed")
+        return
+    poly = np.array(plan.polyline_cm, dtype=float)
+    if len(poly) == 0:
+        return
+    pts = _arena_to_cm(trial, pose)
+    if pts is None:
+        warnings.append("no arena calibration for the pose: path error not computed")
+        return
+    t = pose["t_s"].to_numpy(dtype=float)
+    reached = _events(trial, "waypoint_reached")
+    t_end = reached[-1] if reached else math.inf
+    start_t = (_events(trial, "start") or [-math.inf])[0]
+    m = (t >= start_t) & (t <= t_end)
+    pe = M.path_error(pts[m], poly)
+    if pe is None:
+        return
+    out.entry["path_error_mean_cm"] = pe.mean_cm
+    out.entry["path_error_rms_cm"] = pe.rms_cm
+    out.entry["path_error_max_cm"] = pe.max_cm
+    out.extras["path_cm"] = pts
+    out.extras["ideal_cm"] = poly

@@ -1,0 +1,70 @@
+"""The `sim` link plug-in: `twip-record --port sim` records the simulated robot in process.
+
+The robot runs against the wall clock in a thread and speaks TWIP/1 on a real
+pseudo-terminal, which the recorder opens like any serial port. Its ground
+truth does not travel over the link: `poll()` writes it to `/sim/truth`
+straight from the model. The robot is left in the trial's `world` for the
+simulated camera (`sim.camera_source`).
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from typing import Any
+
+from recorder import contract
+from recorder.core import TrialRecorder
+from recorder.mission import NAVIGATION, Mission
+from recorder.plugins import WORLD_ROBOT, TrialContext
+from sim.live import LiveSim, PtyEndpoint
+from sim.robot import SimRobot, TrialSetup
+
+
+class SimLinkSource:
+    """The simulated robot behind a pty, for one trial."""
+
+    source_label = "sim"
+    robot_id = "twip-sim"
+
+    def __init__(self, ctx: TrialContext) -> None:
+        o = ctx.options
+        setup = TrialSetup(
+            scenario=o.scenario,
+            controller=o.controller,
+            payload_g=o.payload_g,
+            payload_side=o.payload_side,
+            seed=o.seed if o.seed is not None else int(time.time()) % 100000,
+            baud=o.baud,
+        )
+        self.robot = SimRobot(setup)
+        self._truth: queue.Queue[dict[str, float]] = queue.Queue()
+        self.endpoint = PtyEndpoint()
+        self.live = LiveSim(self.robot, self.endpoint, truth=self._truth)
+        self.port = self.endpoint.path
+        self.default_duration_s: float | None = self.robot.scenario.duration_s
+        self.max_mission_s: float | None = self.robot.scenario.duration_s
+        self.default_mission: Mission | None = NAVIGATION if o.scenario == "navigation" else None
+        ctx.world[WORLD_ROBOT] = lambda: self.live.robot
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return {contract.META_SIM: self.robot.metadata()}
+
+    def start(self) -> None:
+        self.live.start()
+
+    def poll(self, rec: TrialRecorder) -> None:
+        while True:
+            try:
+                tr = self._truth.get_nowait()
+            except queue.Empty:
+                return
+            t_ns = self.live.epoch_ns + int(tr["t_s"] * 1e9)
+            rec.writer.write(contract.SIM_TRUTH.name, tr, t_ns, t_ns)
+
+    def __enter__(self) -> SimLinkSource:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.live.stop()
+        self.endpoint.close()

@@ -1,0 +1,63 @@
+"""The JSON API under /api/, and the downloads of trial files."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query
+from fastapi.responses import FileResponse, Response
+
+from analysis.loader import TrialLoadError
+from web import trialfiles, views
+from web.deps import Cache, Filters, trial_file
+
+router = APIRouter()
+
+
+@router.get("/api/trials", summary="Every trial file with its metadata and headline metrics")
+def api_trials(cache: Cache, q: Filters) -> dict[str, Any]:
+    return views.trials_json(views.select_rows(cache.rows(), q))
+
+
+@router.get("/api/conditions", summary="Per-condition statistics and LQR-vs-PID comparisons")
+def api_conditions(cache: Cache) -> dict[str, Any]:
+    return views.conditions_report(cache.rows(), cache.params)
+
+
+@router.get(
+    "/api/trials/{rel:path}/frame",
+    summary="The camera frame nearest a robot time",
+    responses={200: {"content": {"image/jpeg": {}}}},
+)
+def api_frame(
+    rel: str, t: Annotated[float, Query(description="robot time, s")], cache: Cache
+) -> Response:
+    jpeg = trialfiles.nearest_frame(trial_file(cache, rel), t)
+    if jpeg is None:
+        raise HTTPException(404, "no camera frames in this trial")
+    return Response(jpeg, media_type="image/jpeg")
+
+
+@router.get("/api/trials/{rel:path}/telemetry.csv", summary="The trial's telemetry as CSV")
+def api_csv(rel: str, cache: Cache) -> Response:
+    p = trial_file(cache, rel)
+    try:
+        text, name = trialfiles.telemetry_csv(p, rel)
+    except TrialLoadError as e:
+        raise HTTPException(422, str(e)) from e
+    return Response(
+        text,
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="{name}"'},
+    )
+
+
+@router.get("/api/trials/{rel:path}", summary="One trial: metrics, events, link health")
+def api_trial(rel: str, cache: Cache) -> dict[str, Any]:
+    return trialfiles.detail(trial_file(cache, rel), rel, cache)[0]
+
+
+@router.get("/files/{rel:path}", summary="Download a trial file")
+def download(rel: str, cache: Cache) -> FileResponse:
+    p = trial_file(cache, rel)
+    return FileResponse(p, media_type="application/octet-stream", filename=p.name)

@@ -1,0 +1,319 @@
+"""The data behind the dashboard's pages and JSON API: pure functions, no I/O, no HTML.
+
+They build, from the cache's rows, a loaded trial and the analysis results, the
+dicts the JSON API returns and the templates (web/templates/) render. Values
+stay raw: the templates format and escape them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+from urllib.parse import quote, urlencode
+
+from analysis.loader import Trial
+from analysis.metrics import MetricParams
+from analysis.report import METRIC_FIELDS, build_report
+from recorder import contract
+from web.cache import Row
+
+
+def value(r: Row, k: str) -> Any:
+    """A field of the row's report entry; None for a file that could not be analysed."""
+    return r.entry.get(k) if r.entry else None
+
+
+SORTABLE: dict[str, Callable[[Row], Any]] = {
+    "file": lambda r: r.rel,
+    "scenario": lambda r: value(r, "scenario") or "",
+    "payload_g": lambda r: value(r, "payload_g") or 0,
+    "controller": lambda r: value(r, "controller") or "",
+    "success": lambda r: bool(value(r, "success")),
+    "peak": lambda r: value(r, "peak_pitch_deg") or -1,
+    "recovery": lambda r: value(r, "recovery_s") or 1e9,
+    "status": lambda r: r.status,
+}
+
+# the trials table's columns: (sort key or None, label, left-aligned)
+COLUMNS: tuple[tuple[str | None, str, bool], ...] = (
+    ("file", "trial", True),
+    ("scenario", "scenario", True),
+    ("payload_g", "payload g", True),
+    ("controller", "controller", True),
+    (None, "#", False),
+    ("status", "status", True),
+    ("success", "success", True),
+    ("peak", "peak °", True),
+    ("recovery", "recovery s", True),
+    (None, "PWM inc %", False),
+    (None, "path err cm", False),
+    (None, "notes", True),
+)
+# the report entry's fields the table shows
+ROW_FIELDS = (
+    "scenario",
+    "payload_g",
+    "controller",
+    "trial_index",
+    "success",
+    "peak_pitch_deg",
+    "recovery_s",
+    "pwm_loaded_increase_pct",
+    "path_error_mean_cm",
+    "notes",
+)
+SUCCESS = ("yes", "no")
+STATUSES = ("finished", "unfinished", "broken")
+METRIC_ROWS = ("success", "tip_over", "recovered", *METRIC_FIELDS)
+PLOTS = (("pitch", "Pitch"), ("pwm", "PWM per wheel"), ("path", "Path"))
+SORT_PARAMS = ("sort", "order")
+
+
+@dataclass(frozen=True)
+class TrialQuery:
+    """The trials list's filters and sort: the query parameters of `/` and `/api/trials`."""
+
+    scenario: str | None = None
+    payload_g: str | None = None
+    controller: str | None = None
+    success: str | None = None
+    status: str | None = None
+    sort: str | None = None
+    order: str | None = None
+
+    def filters(self) -> dict[str, str | None]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in SORT_PARAMS}
+
+
+# ----------------------------------------------------------------------------- trials list
+
+
+def _payload_is(r: Row, pg: float) -> bool:
+    v = value(r, "payload_g")
+    return v is not None and float(v) == pg
+
+
+def filter_rows(rows: list[Row], q: TrialQuery) -> list[Row]:
+    out = rows
+    if q.scenario:
+        out = [r for r in out if value(r, "scenario") == q.scenario]
+    if q.payload_g:
+        try:
+            pg = float(q.payload_g)
+        except ValueError:
+            return []
+        out = [r for r in out if _payload_is(r, pg)]
+    if q.controller:
+        out = [r for r in out if value(r, "controller") == q.controller]
+    if q.success in SUCCESS:
+        want = q.success == "yes"
+        out = [r for r in out if r.entry is not None and bool(value(r, "success")) == want]
+    if q.status:
+        out = [r for r in out if r.status == q.status]
+    return out
+
+
+def sort_rows(rows: list[Row], sort: str | None, order: str | None) -> list[Row]:
+    key = SORTABLE.get(sort or "file", SORTABLE["file"])
+    return sorted(rows, key=key, reverse=(order == "desc"))
+
+
+def select_rows(rows: list[Row], q: TrialQuery) -> list[Row]:
+    """The rows the filters keep, in the asked order."""
+    return sort_rows(filter_rows(rows, q), q.sort, q.order)
+
+
+def row_json(r: Row) -> dict[str, Any]:
+    return {"file": r.rel, "status": r.status, "error": r.error, "size": r.size, "trial": r.entry}
+
+
+def trials_json(rows: list[Row]) -> dict[str, Any]:
+    return {"trials": [row_json(r) for r in rows], "count": len(rows)}
+
+
+def conditions_report(rows: list[Row], params: MetricParams) -> dict[str, Any]:
+    """The report (docs/report.md) over every analysed file; the others as errors."""
+    entries = [r.entry for r in rows if r.entry is not None]
+    errors = [{"file": r.rel, "error": r.error} for r in rows if r.error]
+    return build_report(entries, errors, params)
+
+
+def trial_url(rel: str) -> str:
+    return f"/trial/{quote(rel)}"
+
+
+def _options(rows: list[Row], key: str) -> list[str]:
+    return sorted({str(value(r, key)) for r in rows if value(r, key) is not None})
+
+
+def _select(name: str, values: Iterable[str], q: TrialQuery) -> dict[str, Any]:
+    chosen = q.filters().get(name)
+    return {
+        "name": name,
+        "label": name.replace("_", " "),
+        "options": [{"value": v, "selected": chosen == v} for v in values],
+    }
+
+
+def selects(all_rows: list[Row], q: TrialQuery) -> list[dict[str, Any]]:
+    """The filter form's drop-downs: the values present in the folder, the chosen one marked."""
+    return [
+        _select("scenario", _options(all_rows, "scenario"), q),
+        _select("payload_g", _options(all_rows, "payload_g"), q),
+        _select("controller", _options(all_rows, "controller"), q),
+        _select("success", SUCCESS, q),
+        _select("status", STATUSES, q),
+    ]
+
+
+def _column(key: str | None, label: str, left: bool, q: TrialQuery) -> dict[str, Any]:
+    col: dict[str, Any] = {"label": label, "left": left, "href": None, "arrow": ""}
+    if key is not None:
+        nxt = "desc" if q.sort == key and q.order != "desc" else "asc"
+        kept = {k: v for k, v in q.filters().items() if v}
+        col["href"] = "/?" + urlencode({**kept, "sort": key, "order": nxt})
+        if q.sort == key:
+            col["arrow"] = " ▲" if q.order != "desc" else " ▼"
+    return col
+
+
+def columns(q: TrialQuery) -> list[dict[str, Any]]:
+    """The table's headers; a sortable one links to its sort, keeping the filters."""
+    return [_column(key, label, left, q) for key, label, left in COLUMNS]
+
+
+def table_row(r: Row) -> dict[str, Any]:
+    """A row of the trials table: the file, its link and status, the entry's shown fields."""
+    e = r.entry
+    return {
+        "rel": r.rel,
+        "link": trial_url(r.rel),
+        "status": r.status,
+        "error": r.error,
+        "entry": {k: e.get(k) for k in ROW_FIELDS} if e is not None else None,
+    }
+
+
+def trials_page(all_rows: list[Row], q: TrialQuery) -> dict[str, Any]:
+    rows = select_rows(all_rows, q)
+    return {
+        "rows": [table_row(r) for r in rows],
+        "count": len(rows),
+        "total": len(all_rows),
+        "selects": selects(all_rows, q),
+        "columns": columns(q),
+    }
+
+
+# ----------------------------------------------------------------------------- one trial
+
+
+def find_row(rows: list[Row], rel: str) -> Row | None:
+    return next((r for r in rows if r.rel == rel), None)
+
+
+def detail_head(rel: str, row: Row | None) -> dict[str, Any]:
+    """What the cache knows of a file; a file it does not list is broken."""
+    return {
+        "file": rel,
+        "status": row.status if row else "broken",
+        "error": row.error if row else None,
+        "trial": row.entry if row else None,
+    }
+
+
+def _event(r: Any, source: str, kind_col: str) -> dict[str, Any]:
+    status = r.get("status")
+    return {
+        "t_s": float(r["t_s"]) if "t_s" in r else None,
+        "source": source,
+        "kind": str(r.get(kind_col, "")),
+        "text": str(r.get("text", "") or ""),
+        "status": status if isinstance(status, str) else None,
+    }
+
+
+def trial_events(trial: Trial) -> list[dict[str, Any]]:
+    """The trial's and the robot's events, in time order."""
+    events = []
+    for topic, source, kind_col in (
+        (contract.TRIAL_EVENT.name, "trial", "kind"),
+        (contract.ROBOT_EVENT.name, "robot", "code"),
+    ):
+        for _, r in trial.df(topic).iterrows():
+            events.append(_event(r, source, kind_col))
+    events.sort(key=lambda e: e["t_s"] if e["t_s"] is not None else -1e9)
+    return events
+
+
+def link_health(trial: Trial) -> dict[str, Any] | None:
+    """The link's last counters."""
+    ls = trial.df(contract.LINK_STATS.name)
+    if ls.empty:
+        return None
+    last = ls.iloc[-1]
+    return {
+        k: (bool(last[k]) if k == "connected" else int(last[k]))
+        for k in (*contract.LINK_STATS_FIELDS, "connected", "reconnects")
+        if k in ls.columns
+    }
+
+
+def clock_estimate(trial: Trial) -> dict[str, float] | None:
+    """The clock synchroniser's last estimate."""
+    cs = trial.df(contract.CLOCK_SYNC.name)
+    if cs.empty:
+        return None
+    last = cs.iloc[-1]
+    return {
+        k: float(last[k]) for k in ("drift_ppm", "residual_ms", "robot_reboots") if k in cs.columns
+    }
+
+
+def trial_facts(trial: Trial) -> dict[str, Any]:
+    """A loaded trial's metadata, camera frames, duration, events, link health and clock."""
+    tel = trial.telemetry
+    out: dict[str, Any] = {
+        "metadata": trial.metadata,
+        "camera_frames": trial.camera_frames,
+        "duration_s": float(tel["t_s"].iloc[-1]) if not tel.empty else None,
+        "events": trial_events(trial),
+    }
+    link, clock = link_health(trial), clock_estimate(trial)
+    if link is not None:
+        out["link"] = link
+    if clock is not None:
+        out["clock"] = clock
+    return out
+
+
+def trial_urls(rel: str) -> dict[str, str]:
+    q = quote(rel)
+    return {
+        "mcap": f"/files/{q}",
+        "csv": f"/api/trials/{q}/telemetry.csv",
+        "json": f"/api/trials/{q}",
+        "frame": f"/api/trials/{q}/frame",
+    }
+
+
+def trial_page(rel: str, d: dict[str, Any], plots: Mapping[str, str]) -> dict[str, Any]:
+    """The trial page's data from its detail (as `/api/trials/<file>`) and its plots."""
+    e = d.get("trial")
+    frames = d.get("camera_frames")
+    link = d.get("link")
+    return {
+        "name": rel,
+        "status": d["status"],
+        "error": d.get("error"),
+        "urls": trial_urls(rel),
+        "entry": e or None,
+        "meta": [(k, e.get(k)) for k in contract.TRIAL_KEYS] if e else [],
+        "metrics": [(k, e.get(k)) for k in METRIC_ROWS] if e else [],
+        "warnings": e.get("warnings", []) if e else [],
+        "plots": [(key, title, plots[key]) for key, title in PLOTS if plots.get(key)],
+        "camera": {"frames": frames, "duration_s": d.get("duration_s") or 0.0} if frames else None,
+        "link": {**link, **d.get("clock", {})} if link else None,
+        "events": d.get("events") or [],
+    }

@@ -24,6 +24,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from recorder.errors import PluginError
+
 QUEUE_ITEMS = 300  # ~10 s of camera frames at 30 fps
 Item = tuple[Any, ...]
 
@@ -118,10 +120,10 @@ class LiveView:
             status, info = ready.get(timeout=start_timeout_s)
         except queue.Empty:
             self._proc.kill()
-            raise RuntimeError("the Rerun view did not start") from None
+            raise PluginError("the Rerun view did not start") from None
         if status != "ok":
             self._proc.join(timeout=2)
-            raise RuntimeError(info)
+            raise PluginError(str(info))
         self.url: str | None = info
         self.robot_s = robot_s  # host ns -> robot seconds (set by the recorder)
         self._pending: list[tuple[int, Callable[[float], Item]]] = []

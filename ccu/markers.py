@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from ccu.vision import CORNER_IDS, DICT, ROBOT_ID
+from recorder.errors import ConfigError
 
 A4_CM = (21.0, 29.7)
 MARGIN_CM = 0.5
@@ -87,7 +88,7 @@ def pages(specs: list[MarkerSpec], dpi: int) -> list[np.ndarray]:
         img = render_marker(spec, dpi)
         h, w = img.shape
         if w > pw - 2 * m or h > ph - 2 * m:
-            raise ValueError(f"marker {spec.id} ({spec.size_cm:g} cm) does not fit on A4")
+            raise ConfigError(f"marker {spec.id} ({spec.size_cm:g} cm) does not fit on A4")
         if x + w > pw - m:
             x, y, row_h = m, y + row_h + m // 2, 0
         if y + h > ph - m:
@@ -116,7 +117,7 @@ def parse_ids(text: str) -> list[int]:
             ids.append(int(part))
     bad = [i for i in ids if not 0 <= i < 50]
     if bad:
-        raise ValueError(f"DICT_4X4_50 has ids 0-49, not {bad}")
+        raise ConfigError(f"DICT_4X4_50 has ids 0-49, not {bad}")
     return ids
 
 

@@ -25,6 +25,7 @@ from ccu.planner import CommandGate, Failsafe, Mission, Planner
 from ccu.vision import ArenaCalibration, Detector, calibrate, robot_pose
 from recorder import contract
 from recorder.core import TrialRecorder
+from recorder.errors import CameraError
 
 
 def _image_schema() -> bytes:
@@ -142,7 +143,7 @@ class Ccu:
         try:
             while not self._stop.is_set():
                 if self.source.error is not None:
-                    raise RuntimeError(f"camera failed: {self.source.error!r}") from (
+                    raise CameraError(f"camera failed: {self.source.error!r}") from (
                         self.source.error
                     )
                 batch = self.source.get_batch(timeout=0.1)

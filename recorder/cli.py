@@ -8,7 +8,7 @@ import sys
 import threading
 from pathlib import Path
 
-from recorder.errors import TwipError, WriteError
+from recorder.errors import TrialAborted, TwipError, WriteError
 from recorder.session import RecordOptions, record
 
 EPILOG = """\
@@ -205,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         res = record(opts, stop)
     except WriteError as e:
         print(f"twip-record: WRITE FAILED: {e}", file=sys.stderr)
+        return 1
+    except TrialAborted as e:
+        print(f"twip-record: {e}; the robot was stopped", file=sys.stderr)
         return 1
     except (TwipError, ValueError) as e:
         print(f"twip-record: {e}", file=sys.stderr)

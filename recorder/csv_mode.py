@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from recorder.errors import ConfigError
 from recorder.protocol import (
     MAX_LINE,
     Frame,
@@ -38,7 +39,7 @@ class CsvDecoder:
     def __post_init__(self) -> None:
         missing = [c for c in self.REQUIRED if c not in self.columns]
         if missing:
-            raise ValueError(f"--columns must include {', '.join(missing)}")
+            raise ConfigError(f"--columns must include {', '.join(missing)}")
 
     def reset_sequence(self) -> None:
         """Nothing to forget: CSV carries no sequence numbers."""

@@ -15,6 +15,7 @@ Causes are chained with `raise ... from`.
     │   ├── ScanError      the bytes are not a readable MCAP file
     │   ├── TrialLoadError the file holds no usable trial
     │   └── RecoverError   an unfinished file cannot be recovered
+    ├── TrialAborted       a running trial failed (the robot stopped, the file finished)
     └── PluginError        a registered source or participant is unknown or broken
 """
 
@@ -42,6 +43,10 @@ class LinkError(TwipError):
 
 class CameraError(TwipError):
     """The camera source could not be opened or failed during the trial."""
+
+
+class TrialAborted(TwipError):
+    """A trial that had started was aborted (the robot was stopped, the file finished)."""
 
 
 class PluginError(TwipError):

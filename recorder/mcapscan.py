@@ -197,7 +197,7 @@ def _decompress(comp: str, data: memoryview, usize: int, partial: bool = False) 
 
         out: bytes = lz4.frame.decompress(bytes(data))
         return out
-    raise ValueError(f"unsupported chunk compression {comp!r}")
+    raise ScanError(f"unsupported chunk compression {comp!r}")
 
 
 Sink = Callable[[int, int, int, memoryview], None]  # channel id, log, publish, data

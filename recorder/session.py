@@ -23,7 +23,7 @@ from typing import IO, Any
 from recorder import contract, plugins
 from recorder.core import TrialRecorder
 from recorder.csv_mode import CsvDecoder
-from recorder.errors import ConfigError, LinkError, WriteError
+from recorder.errors import LinkError, TrialAborted, TwipError, WriteError
 from recorder.link import Link, LinkLost
 from recorder.metadata import TrialMeta
 from recorder.mission import Mission
@@ -204,6 +204,9 @@ class _LiveTrial:
         except WriteError as e:
             self.status, self.reason, write_failed = "aborted", str(e), True
             raise
+        except TwipError as e:
+            self.status, self.reason = "aborted", f"recorder error: {e!r}"
+            raise TrialAborted(f"{self.rec.writer.path}: trial aborted: {e}") from e
         except BaseException as e:
             self.status, self.reason = "aborted", f"recorder error: {e!r}"
             raise
@@ -312,13 +315,4 @@ class _LiveTrial:
             self.ctx.commands,
             {p.name: p.result() for p in self.parts},
             [s for p in self.parts if (s := p.summary())],
-        )
-
-
-def check_camera_option(opts: RecordOptions) -> None:
-    """`--camera sim` needs the simulated robot in this process."""
-    if opts.camera == "sim" and opts.port != "sim":
-        raise ConfigError(
-            "--camera sim needs --port sim; for a separate simulator use "
-            "'twip-sim serve --camera-port P' and '--camera http://127.0.0.1:P/stream.mjpg'"
         )

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from recorder import contract
+from recorder.errors import CameraError
 
 DICT = getattr(cv2.aruco, contract.ARUCO_DICT_NAME)
 ROBOT_ID = contract.ROBOT_MARKER_ID
@@ -218,7 +219,7 @@ class OverheadCamera:
     def encode(frame: np.ndarray, quality: int = 85) -> bytes:
         ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])
         if not ok:
-            raise RuntimeError("JPEG encoding failed")
+            raise CameraError("simulated camera: JPEG encoding failed")
         return buf.tobytes()
 
 

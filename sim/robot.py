@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from recorder import contract, protocol
+from recorder.errors import ConfigError
 from sim import kernel as K
 from sim.ground import PathTable, bump_path
 from sim.lqr import design_lqr
@@ -206,7 +207,7 @@ class SimRobot:
             p[K.P_GYRO_D] = 1.0 if g.gyro_d else 0.0
             p[K.P_KVP], p[K.P_KVI], p[K.P_LEAN_MAX] = g.kv_p, g.kv_i, g.lean_max_deg
         else:
-            raise ValueError(
+            raise ConfigError(
                 f"unknown controller {ctrl!r} (lqr, lqr_published, pid, pid_published)"
             )
 

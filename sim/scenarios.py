@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from recorder.errors import ConfigError
+
 SEESAW_SLOPE_DEG = 3.82
 
 
@@ -71,6 +73,6 @@ def get(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise ValueError(
+        raise ConfigError(
             f"unknown scenario {name!r} (choose from {', '.join(SCENARIOS)})"
         ) from None

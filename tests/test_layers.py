@@ -86,3 +86,24 @@ if __name__ == "__main__":
     for (a, b), places in sorted(imports(root).items()):
         flag = "" if b in ALLOWED[a] else "   <- against the layers"
         print(f"{a:9} -> {b:9} {len(places):3} import(s){flag}")
+
+
+def test_nothing_points_outside_the_repository() -> None:
+    """The contract lives in docs/: no file sends a reader to documents twip does not ship."""
+    import re
+    import subprocess
+
+    words = ["SP" + "EC", "MOD" + "EL" + r"\.md", r"\.\./" + "shared"]
+    pat = re.compile(r"\b(" + "|".join(words) + r")")
+    files = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    hits = []
+    for name in files:
+        p = ROOT / name
+        if p.suffix not in {".py", ".md", ".toml", ".txt", ".html", ".h", ".c", ".ino", ".json"}:
+            continue
+        for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+            if pat.search(line):
+                hits.append(f"{name}:{i}: {line.strip()}")
+    assert not hits, "\n".join(hits)

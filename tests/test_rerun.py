@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import threading
@@ -10,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun as rr
 
-from analysis import load_trial
+from analysis import Trial, load_trial
 from recorder import contract
 
 from .conftest import SAMPLES, cli
 
-rr = pytest.importorskip("rerun")
 pytestmark = pytest.mark.slow
 
 
@@ -111,6 +112,41 @@ def test_live_view_file_sink_has_every_sample(camera_trial: tuple[Path, Path]) -
     assert abs(t[-1] - tr.telemetry["t_s"].iloc[-1]) < 0.2
 
 
+DURATION_S = 4.0
+
+
+def assert_complete_trial(tr: Trial, duration_s: float) -> None:
+    """The trial is what a recording without any viewer would be: it ran its whole set
+    duration, ended normally, and holds every frame the robot sent, at the robot's rate."""
+    assert tr.finished and tr.warnings == []
+    end = tr.df(contract.TRIAL_EVENT.name).query("kind == 'end'")
+    assert list(end["status"]) == ["ok"]
+    assert list(end["text"]) == [f"duration {duration_s:g} s reached"]
+    # every robot frame (telemetry, events, acks share one 8-bit sequence counter) is in
+    # the file, from the boot message on: no gap anywhere (a few seconds stay below the wrap)
+    seq = np.sort(
+        np.concatenate(
+            [
+                tr.df(t.name)["seq"].to_numpy(dtype=np.int64)
+                for t in (contract.TELEMETRY, contract.ROBOT_EVENT, contract.COMMAND_ACK)
+                if not tr.df(t.name).empty
+            ]
+        )
+    )
+    assert len(seq) < 256 and np.array_equal(seq, np.arange(len(seq)))
+    assert int(tr.df(contract.LINK_STATS.name)["lost_frames"].iloc[-1]) == 0
+    # telemetry at the rate the simulated robot was set to, over the whole duration
+    hz = float(json.loads(tr.metadata[contract.META_SIM]["model"])["setup"]["telemetry_hz"])
+    ms = tr.telemetry["t_robot_ms"].to_numpy(dtype=np.int64)
+    assert np.all(np.abs(np.diff(ms) - 1000 / hz) <= 1)  # millis() rounding, no gaps
+    assert duration_s - 0.25 <= ms[-1] / 1000 <= duration_s + 1.0  # robot time since boot
+    assert len(ms) >= (duration_s - 0.25) * hz
+    # the overhead camera renders at 30 fps; the CCU recorded each frame it took, with
+    # its markers
+    assert tr.camera_frames > 25 * duration_s
+    assert tr.camera_frames == len(tr.df(contract.MARKERS.name))
+
+
 def _record_with_viewer(tmp_path: Path, env: dict[str, str], url: str) -> tuple[float, Path]:
     t0 = time.monotonic()
     r = subprocess.run(
@@ -121,7 +157,7 @@ def _record_with_viewer(tmp_path: Path, env: dict[str, str], url: str) -> tuple[
             "--camera",
             "sim",
             "--duration",
-            "4",
+            f"{DURATION_S:g}",
             "--out",
             str(tmp_path),
             "--seed",
@@ -143,13 +179,8 @@ def test_absent_viewer_changes_nothing(tmp_path: Path, env: dict[str, str]) -> N
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # closed again: nobody listens there
     wall, path = _record_with_viewer(tmp_path, env, f"rerun+http://127.0.0.1:{port}/proxy")
-    tr = load_trial(path)
-    assert (
-        tr.finished and 22 < tr.telemetry["t_s"].iloc[-1] / 4 * 25 / 4 * 4 / 25 * 25 < 27
-    ) or len(tr.telemetry) > 90
-    assert int(tr.df(contract.LINK_STATS.name)["lost_frames"].iloc[-1]) == 0
-    assert tr.camera_frames > 100
-    assert wall < 4 + 20
+    assert_complete_trial(load_trial(path), DURATION_S)
+    assert wall < DURATION_S + 20
 
 
 def test_stalled_viewer_changes_nothing(tmp_path: Path, env: dict[str, str]) -> None:
@@ -178,8 +209,5 @@ def test_stalled_viewer_changes_nothing(tmp_path: Path, env: dict[str, str]) -> 
         for c in conns:
             c.close()
         srv.close()
-    tr = load_trial(path)
-    assert tr.finished and len(tr.telemetry) > 90
-    assert int(tr.df(contract.LINK_STATS.name)["lost_frames"].iloc[-1]) == 0
-    assert tr.camera_frames > 100
-    assert wall < 4 + 20
+    assert_complete_trial(load_trial(path), DURATION_S)
+    assert wall < DURATION_S + 20

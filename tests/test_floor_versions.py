@@ -3,13 +3,14 @@
 tests/constraints-floor.txt pins every direct runtime dependency to the floor that
 pyproject.toml declares ("name>=X" there, "name==X" here); the fast test keeps the
 two equal. The slow test builds a virtual environment with exactly those versions
-on Python 3.11 (cached in ~/.cache/twip-floor-venv-<hash of the pins>, built again
-when they change), checks it with `pip check` and importlib.metadata, and runs a
-smoke job with its interpreter: every module imports, a short simulated trial is
-recorded and reported, and a few fast unit test files pass.
+on Python 3.11 (cached in ~/.cache/twip-floor-venv-<hash>, a hash of the pins, the
+interpreter and [test]'s pytest, so built again when one changes), checks it with
+`pip check` and importlib.metadata, and runs a smoke job with its interpreter: every
+module imports, a short simulated trial is recorded and reported, and a few fast
+unit test files pass.
 
-Cold (nothing in pip's cache) it downloads about 300 MB; with pip's cache warm the
-build takes about a minute, and a run with the venv cached about 30 s.
+Building the venv (once per hash, ~1.4 GB) takes about 50 s here, downloads
+included; a run with the venv cached about 13 s.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ LAZY_IMPORTS = (
 )
 UNIT_TESTS = ("tests/test_protocol.py", "tests/test_metrics.py", "tests/test_writer.py")
 IN_CI = os.environ.get("CI", "").lower() not in ("", "0", "false", "no")
-BUILD_TIMEOUT_S = 1500  # a cold pip cache downloads ~300 MB
+BUILD_TIMEOUT_S = 1500  # pip install of the floors, downloads included
 RUN_TIMEOUT_S = 300
 KEEP_UNUSED_DAYS = 14  # other floor venvs (older pins) unused that long are removed
 

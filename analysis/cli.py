@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import io
 import json
 import math
+import os
 import sys
+import textwrap
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
@@ -16,9 +17,9 @@ from typing import Any
 
 from analysis.loader import load_trial
 from analysis.metrics import MetricParams
-from analysis.report import METRIC_FIELDS, analyse, build_report
-from analysis.trials import expand
-from recorder.errors import TrialLoadError
+from analysis.report import LEGEND, analyse, build_report, finite, remarks, write_csv
+from analysis.trials import campaign_plans, count_once, expand
+from recorder.errors import ConfigError, TrialFileError
 
 EPILOG = """\
 examples:
@@ -86,13 +87,16 @@ def _one(
     try:
         trial = load_trial(path)
         a = analyse(trial, params)
-        plots = None
+        row, plots = a.as_dict(), None
         if want_plots:
             from analysis.plots import trial_plots
 
-            plots = trial_plots(trial, a, params)
-        return a.as_dict(), None, plots
-    except TrialLoadError as e:
+            try:  # a plot that fails costs the plot, not the trial
+                plots = trial_plots(trial, a, params)
+            except Exception as e:
+                row["warnings"].append(f"plots not drawn: {type(e).__name__}: {e}")
+        return row, None, plots
+    except TrialFileError as e:
         return None, {"file": str(path), "error": e.reason}, None
     except Exception as e:
         err = f"could not analyse: {type(e).__name__}: {e}"
@@ -105,28 +109,40 @@ def run(
     jobs: int = 1,
     plots: dict[str, dict[str, str]] | None = None,
     progress: bool = False,
+    given: list[Path] | None = None,
 ) -> dict[str, Any]:
-    """Analyse files (across `jobs` processes); fills `plots` by file when given."""
+    """Analyse files (across `jobs` processes); fills `plots` by file when given.
+
+    A trial recorded twice (the same `trial_id`) is counted once; the
+    `campaign.json` of the folders `given` (or of the files' folders) gives
+    each condition's planned trials."""
     work = [(p, params, plots is not None) for p in paths]
     bar = _Progress(len(work), progress)
     results = []
     if jobs > 1 and len(work) > 1:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
-            for r in ex.map(_one, work, chunksize=max(1, len(work) // (8 * jobs))):
-                results.append(r)
+            futures = [ex.submit(_one, w) for w in work]
+            for w, fut in zip(work, futures, strict=True):
+                try:
+                    results.append(fut.result())
+                except Exception as exc:  # a worker that died: that file's error only
+                    err = f"could not analyse: the worker process failed: {exc!r}"
+                    results.append((None, {"file": str(w[0]), "error": err}, None))
                 bar.step()
     else:
         for w in work:
             results.append(_one(w))
             bar.step()
     bar.done()
-    entries = [e for e, _, _ in results if e is not None]
+    entries = count_once([e for e, _, _ in results if e is not None])
     errors = [err for _, err, _ in results if err is not None]
+    planned, bad = campaign_plans(given if given is not None else paths)
+    errors += bad
     if plots is not None:
-        for e, _, pl in results:
-            if e is not None and pl is not None:
-                plots[e["file"]] = pl
-    return build_report(entries, errors, params)
+        for row, _, pl in results:
+            if row is not None and pl is not None:
+                plots[row["file"]] = pl
+    return build_report(entries, errors, params, planned or None)
 
 
 class _Progress:
@@ -180,40 +196,35 @@ def table(rows: list[list[str]], header: list[str]) -> str:
     return "\n".join(lines)
 
 
+def _trial_rows(rep: dict[str, Any]) -> list[list[str]]:
+    return [
+        [
+            Path(e["file"]).name,
+            _fmt(e["success"]),
+            _fmt(e["peak_pitch_deg"]),
+            _fmt(e["recovery_s"]),
+            _fmt(e["recovery_from_peak_s"]),
+            _fmt(e["pwm_loaded_increase_pct"], 1),
+            _fmt(e["pwm_asymmetry_pct"], 1),
+            _fmt(e["path_error_mean_cm"]),
+            _fmt(e["telemetry_rate_hz"], 1),
+            _fmt(e["lost_frames"]),
+            "; ".join(remarks(e)),
+        ]
+        for e in rep["trials"]
+    ]
+
+
+def _n(c: dict[str, Any]) -> str:
+    return f"{c['n']}/{c['planned']}" if c.get("planned") is not None else str(c["n"])
+
+
 def render_terminal(rep: dict[str, Any], per_trial: bool) -> str:
     out = io.StringIO()
+    head = ["trial", "ok", "peak °", "recovery s", "from peak s", "PWM +%", "asym %"]
     if per_trial and rep["trials"]:
-        rows = [
-            [
-                Path(e["file"]).name,
-                _fmt(e["success"]),
-                _fmt(e["peak_pitch_deg"]),
-                _fmt(e["recovery_s"]),
-                _fmt(e["recovery_from_peak_s"]),
-                _fmt(e["pwm_loaded_increase_pct"], 1),
-                _fmt(e["path_error_mean_cm"]),
-                _fmt(e["telemetry_rate_hz"], 1),
-                _fmt(e["lost_frames"]),
-            ]
-            for e in rep["trials"]
-        ]
-        out.write(
-            table(
-                rows,
-                [
-                    "trial",
-                    "ok",
-                    "peak °",
-                    "recovery s",
-                    "from peak s",
-                    "PWM +%",
-                    "path cm",
-                    "rate Hz",
-                    "lost",
-                ],
-            )
-            + "\n\n"
-        )
+        head += ["path cm", "rate Hz", "lost", "notes"]
+        out.write(table(_trial_rows(rep), head) + "\n\n")
     rows = []
     for c in rep["conditions"]:
         m = c["metrics"]
@@ -222,32 +233,25 @@ def render_terminal(rep: dict[str, Any], per_trial: bool) -> str:
                 c["scenario"],
                 _fmt(c["payload_g"]),
                 c["controller"],
+                _n(c),
                 f"{c['successes']}/{c['n']}",
+                str(len(c["excluded"])),
                 _pm(m["peak_pitch_deg"]),
                 _pm(m["recovery_s"]),
                 _pm(m["recovery_from_peak_s"]),
                 _pm(m["pwm_loaded_increase_pct"], 1),
+                _pm(m["pwm_asymmetry_pct"], 1),
                 _pm(m["path_error_mean_cm"]),
             ]
         )
     if rows:
-        out.write(
-            table(
-                rows,
-                [
-                    "scenario",
-                    "payload g",
-                    "controller",
-                    "success",
-                    "peak pitch °",
-                    "recovery s",
-                    "from peak s",
-                    "PWM inc %",
-                    "path err cm",
-                ],
-            )
-            + "\n"
-        )
+        planned = any(c.get("planned") is not None for c in rep["conditions"])
+        cols = ["scenario", "payload g", "controller", "n/planned" if planned else "n"]
+        cols += ["success", "excl", "peak pitch °", "recovery s", "from peak s"]
+        out.write(table(rows, [*cols, "PWM inc %", "PWM asym %", "path err cm"]) + "\n")
+        for c in rep["conditions"]:
+            for x in c["excluded"]:
+                out.write(f"excluded: {Path(x['file']).name}: {x['reason']}\n")
     if rep["comparisons"]:
         rows = [
             [
@@ -257,75 +261,96 @@ def render_terminal(rep: dict[str, Any], per_trial: bool) -> str:
                 _fmt(c["pid_mean"]),
                 _fmt(c["ratio_pid_over_lqr"]),
                 _fmt(c["welch_p"], 4),
+                f"{c['lqr_n']} / {c['pid_n']}",
                 f"{c['lqr_successes']} / {c['pid_successes']}",
+                _fmt(c["n_per_group_for_80pct_power"]),
+                c["power_reason"] or "",
             ]
             for c in rep["comparisons"]
         ]
         out.write("\nLQR vs PID, recovery time from onset (mean, s)\n")
-        out.write(
-            table(
-                rows,
-                [
-                    "scenario",
-                    "payload g",
-                    "LQR",
-                    "PID",
-                    "PID/LQR",
-                    "Welch p",
-                    "successes LQR / PID",
-                ],
-            )
-            + "\n"
-        )
+        cols = ["scenario", "payload g", "LQR", "PID", "PID/LQR", "Welch p", "n LQR / PID"]
+        cols += ["successes LQR / PID", "n/group 80% power", "why no power figure"]
+        out.write(table(rows, cols) + "\n")
+    if rep["trials"]:
+        out.write("\n" + textwrap.fill(LEGEND, 100) + "\n")
     for e in rep["errors"]:
         out.write(f"error: {e['file']}: {e['error']}\n")
     return out.getvalue()
 
 
-def write_csv(rep: dict[str, Any], path: Path) -> None:
-    cols = [
-        "file",
-        "scenario",
-        "payload_g",
-        "payload_side",
-        "controller",
-        "trial_index",
-        "success",
-        "tip_over",
-        "recovered",
-        *METRIC_FIELDS,
-        "warnings",
-    ]
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for e in rep["trials"]:
-            w.writerow(
-                [
-                    "; ".join(e["warnings"])
-                    if c == "warnings"
-                    else ("" if e.get(c) is None else e.get(c))
-                    for c in cols
-                ]
-            )
+# metric parameters that must be > 0 (the others >= 0); every one finite
+_POSITIVE = {"onset_window_s", "onset_threshold_deg", "window_s", "steady_s", "band_deg"}
+_POSITIVE |= {"hold_s", "tip_deg", "pwm_min_counts"}
+
+
+def _opt(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def validate(a: argparse.Namespace) -> MetricParams:
+    """Every option checked before any work: a ConfigError naming the option."""
+    for f in fields(MetricParams):
+        v = getattr(a, f.name)
+        if not math.isfinite(v):
+            raise ConfigError(f"{_opt(f.name)}: must be a finite number (got {v})")
+        if v <= 0 if f.name in _POSITIVE else v < 0:
+            need = "> 0" if f.name in _POSITIVE else ">= 0"
+            raise ConfigError(f"{_opt(f.name)}: must be {need} (got {v:g})")
+    for lo, hi in (
+        ("baseline_to_s", "baseline_from_s"),
+        ("pwm_before_to_s", "pwm_before_from_s"),
+        ("pwm_after_from_s", "pwm_after_to_s"),
+    ):
+        if getattr(a, lo) >= getattr(a, hi):
+            raise ConfigError(f"{_opt(hi)}: must be greater than {_opt(lo)} (an empty window)")
+    if a.jobs < 1:
+        raise ConfigError(f"--jobs: must be >= 1 (got {a.jobs})")
+    outs = [("--json", a.json_out if a.json_out != "-" else None), ("--csv", a.csv_out)]
+    for opt, path in outs:
+        if path is not None:
+            _writable_file(opt, Path(path))
+    if a.html_out is not None and a.html_out.exists() and not a.html_out.is_dir():
+        raise ConfigError(f"--html {a.html_out}: exists and is not a folder")
+    for opt, path in (("--html", a.html_out), ("--rerun", a.rerun_out)):
+        if path is not None:
+            _writable_file(opt, path)
+    return MetricParams(**{f.name: getattr(a, f.name) for f in fields(MetricParams)})
+
+
+def _writable_file(opt: str, path: Path) -> None:
+    if path.is_dir() and opt in ("--json", "--csv"):
+        raise ConfigError(f"{opt} {path}: is a folder, not a file")
+    parent = next((q for q in path.absolute().parents if q.exists()), Path("/"))
+    if opt in ("--json", "--csv") and not path.absolute().parent.is_dir():
+        raise ConfigError(f"{opt} {path}: folder {path.absolute().parent} does not exist")
+    if not parent.is_dir():
+        raise ConfigError(f"{opt} {path}: {parent} is not a folder")
+    target = path if path.exists() else parent
+    if not os.access(target, os.W_OK):
+        raise ConfigError(f"{opt} {path}: {target} is not writable")
 
 
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
-    params = MetricParams(**{f.name: getattr(a, f.name) for f in fields(MetricParams)})
+    try:
+        params = validate(a)
+    except ConfigError as e:
+        print(f"twip-report: {e}", file=sys.stderr)
+        return 2
     paths = expand(a.files)
     if not paths:
         print("twip-report: no trial files found", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     plots: dict[str, dict[str, str]] | None = {} if a.html_out else None
-    rep = run(paths, params, max(1, a.jobs), plots, progress=True)
+    rep = run(paths, params, max(1, a.jobs), plots, progress=True, given=a.files)
     el = time.perf_counter() - t0
     to_stdout = a.json_out == "-"
     text = render_terminal(rep, a.per_trial or len(paths) <= 20)
     print(text, file=sys.stderr if to_stdout else sys.stdout, end="")
     if a.json_out:
-        blob = json.dumps(rep, indent=2, allow_nan=False, default=str)
+        blob = json.dumps(finite(rep), indent=2, allow_nan=False, default=str)
         if to_stdout:
             print(blob)
         else:

@@ -1,8 +1,14 @@
 """Loading trial files: `load_trial(path)` -> a `Trial` of pandas DataFrames on robot time.
 
 Reading is sequential and tolerant: a file the recorder never finished (killed,
-power cut) is read up to its last complete chunk, with a warning. Payloads are
-decoded per topic in one `json.loads` call over all of that topic's messages.
+power cut) is read up to its last complete chunk, with a warning; damaged,
+refused and duplicated chunks are skipped by the scanner and its warnings kept.
+Payloads are decoded per topic in one `json.loads` call over all of that topic's
+messages; a message that does not decode or does not fit its schema (bad JSON,
+`NaN`/`Infinity`, a number overflowing to infinity, not an object, a wrong type,
+a telemetry sample without t_robot_ms, pitch_deg or pwm) is left out and counted
+("N telemetry messages undecodable, skipped"), never turned into a NaN row. A
+file whose telemetry is all damaged is a `TrialLoadError`.
 
 Time base: seconds of robot time from the trial's first telemetry sample
 (`t_s`). Robot `millis()` is unwrapped across the 32-bit wrap; records that
@@ -88,26 +94,97 @@ class Trial:
         return self.df(contract.COMMAND.name)
 
 
-def _decode_json(datas: list[bytes]) -> list[dict[str, Any]]:
-    if not datas:
-        return []
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number")
+
+
+_TYPES: dict[str, tuple[type, ...]] = {
+    "integer": (int,),
+    "number": (int, float),
+    "string": (str,),
+    "boolean": (bool,),
+    "array": (list,),
+    "object": (dict,),
+}
+
+
+# Keys a message must have to be a row. The other schema-required keys are type-checked
+# when present but not demanded, so files written before a field was added still load.
+_MUST = {
+    contract.TELEMETRY.name: ("t_robot_ms", "pitch_deg", "pwm_left", "pwm_right"),
+    contract.TRIAL_EVENT.name: ("kind",),
+}
+
+
+@functools.cache
+def _fields(topic: str) -> tuple[tuple[str, ...], tuple[tuple[str, tuple[type, ...], bool], ...]]:
+    """The keys a message must have, and (key, types, required) for every typed property."""
+    t = contract.JSON_TOPICS.get(topic)
+    if t is None:
+        return (), ()
+    req = tuple(t.schema.get("required", ()))
+    props = t.schema.get("properties", {})
+    typed = tuple(
+        (k, _TYPES[v["type"]], k in req) for k, v in props.items() if v.get("type") in _TYPES
+    )
+    return _MUST.get(topic, ()), typed
+
+
+def _valid(topic: str, m: Any) -> bool:
+    """A decoded message fits its schema: an object with the keys it must have (or, for
+    other topics, at least one known key), every typed field present of its type (an
+    integer is not a bool or a float; null only where optional), every number finite."""
+    if not isinstance(m, dict):
+        return False
+    must, typed = _fields(topic)
+    if any(k not in m for k in must) or (typed and not any(k in m for k, _t, _r in typed)):
+        return False
+    for k, types, required in typed:
+        if k not in m:
+            continue
+        v = m[k]
+        if v is None and not required:
+            continue
+        if isinstance(v, bool) and bool not in types:
+            return False
+        if not isinstance(v, types):
+            return False
+        if isinstance(v, float) and not math.isfinite(v):
+            return False
+    return True
+
+
+def _decode_json(topic: str, datas: list[bytes]) -> tuple[list[dict[str, Any]], list[int]]:
+    """The messages that decode and fit the schema, and the indexes of those kept.
+
+    Bad JSON, `NaN`/`Infinity` (not JSON), numbers that overflow to infinity,
+    non-objects and wrong types are left out, never turned into empty or NaN rows."""
     try:
-        out: list[dict[str, Any]] = json.loads(b"[" + b",".join(datas) + b"]")
-        return out
+        msgs = json.loads(b"[" + b",".join(datas) + b"]", parse_constant=_no_constant)
     except ValueError:
-        good: list[dict[str, Any]] = []
+        msgs = []
         for d in datas:
             try:
-                good.append(json.loads(d))
+                msgs.append(json.loads(d, parse_constant=_no_constant))
             except ValueError:
-                good.append({})
-        return good
+                msgs.append(None)
+    keep = [i for i, m in enumerate(msgs) if _valid(topic, m)]
+    return [msgs[i] for i in keep], keep
 
 
-def _frame(scan: Scan, cid: int) -> pd.DataFrame:
-    df = pd.DataFrame.from_records(_decode_json(scan.data[cid]))
-    df["log_time_ns"] = np.asarray(scan.log[cid], dtype=np.int64)
-    df["publish_time_ns"] = np.asarray(scan.pub[cid], dtype=np.int64)
+def _frame(scan: Scan, cid: int, warnings: list[str]) -> pd.DataFrame | None:
+    topic = scan.channels[cid].topic
+    datas = scan.data[cid]
+    msgs, keep = _decode_json(topic, datas)
+    if len(keep) < len(datas):
+        name = "telemetry" if topic == contract.TELEMETRY.name else topic
+        warnings.append(f"{len(datas) - len(keep)} {name} messages undecodable, skipped")
+    if not keep:
+        return None
+    df = pd.DataFrame.from_records(msgs)
+    idx = np.asarray(keep, dtype=np.int64)
+    df["log_time_ns"] = np.asarray(scan.log[cid], dtype=np.int64)[idx]
+    df["publish_time_ns"] = np.asarray(scan.pub[cid], dtype=np.int64)[idx]
     return df
 
 
@@ -153,13 +230,13 @@ def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:
         raise TrialLoadError(f"cannot open: {os_reason(e)}", path) from e
     except ScanError as e:
         raise TrialLoadError(getattr(e, "reason", str(e)), path) from e
-    warnings: list[str] = []
+    warnings: list[str] = list(scan.warnings)  # damaged, refused, duplicated chunks
     n_msgs = sum(scan.counts.values())
     if not scan.finished:
         if n_msgs == 0:
-            raise TrialLoadError(
-                "truncated before any data" + (f" ({scan.torn})" if scan.torn else ""), path
-            )
+            why = "".join(f"; {w}" for w in scan.warnings)
+            torn = f" ({scan.torn})" if scan.torn else ""
+            raise TrialLoadError(f"truncated before any data{torn}{why}", path)
         salv = (
             f", {scan.salvaged_from_torn_chunk} of them from the torn last chunk"
             if scan.salvaged_from_torn_chunk
@@ -176,7 +253,12 @@ def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:
             continue
         if ch.message_encoding != contract.JSON_ENCODING or not scan.data.get(cid):
             continue
-        frames[ch.topic] = _frame(scan, cid)
+        df = _frame(scan, cid, warnings)
+        if df is not None:
+            frames[ch.topic] = df
+    tel_wanted = topics is None or contract.TELEMETRY.name in topics
+    if tel_wanted and contract.TELEMETRY.name not in frames and (scan.warnings or warnings):
+        raise TrialLoadError("no usable telemetry: " + "; ".join(warnings), path)
     _place_in_robot_time(frames)
     return Trial(path, scan.metadata, frames, warnings, scan.finished, camera)
 

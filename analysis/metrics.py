@@ -243,3 +243,111 @@ def telemetry_rate_hz(t: np.ndarray) -> float | None:
 
 def tipped(theta: np.ndarray, p: MetricParams) -> bool:
     return bool(len(theta) and np.nanmax(np.abs(theta)) > p.tip_deg)
+
+
+# ----------------------------------------------------------------------------- scenario profiles
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Which metrics fit a scenario (docs/metrics.md, "Metric profiles").
+
+    `disturbance`: where the peak and recovery are measured from:
+    "obstacle" (a disturbance event, else an onset detected from the pitch),
+    "event" (only a recorded disturbance event), "lift" (the payload lift, or
+    a recorded disturbance event), "detected" (free-text scenarios: as
+    "obstacle", and a warning says so).
+    """
+
+    disturbance: str
+    known: bool = True
+
+
+PROFILES: dict[str, Profile] = {
+    "speed_bump": Profile("obstacle"),
+    "seesaw": Profile("obstacle"),
+    "payload_pickup": Profile("lift"),
+    "navigation": Profile("event"),
+    "flat": Profile("event"),
+}
+
+DRIVE_COMMANDS = frozenset("FBLR")
+
+
+def profile(scenario: str | None) -> Profile:
+    """The scenario's metric profile; unknown (free-text) scenarios detect their onset."""
+    return PROFILES.get(scenario or "", Profile("detected", known=False))
+
+
+def drive_intervals(cmds: list[tuple[float, str]], t_end: float) -> list[tuple[float, float]]:
+    """[start, stop] of each drive: from a drive command (F/B/L/R) to the next other command."""
+    out: list[tuple[float, float]] = []
+    start: float | None = None
+    for t, c in sorted(cmds):
+        if c in DRIVE_COMMANDS:
+            start = t if start is None else start
+        elif start is not None:
+            out.append((start, t))
+            start = None
+    if start is not None:
+        out.append((start, t_end))
+    return out
+
+
+def settle_time(
+    t: np.ndarray, theta: np.ndarray, t_stop: float, t_until: float, rest_deg: float, band: float
+) -> float | None:
+    """The end of a stop transient: the first sample at or after `t_stop` from which the
+    pitch stays within `band` of its rest level `rest_deg` up to `t_until`; None if never."""
+    m = (t >= t_stop - 1e-9) & (t <= t_until + 1e-9)
+    idx = np.flatnonzero(m)
+    if not len(idx):
+        return None
+    bad = np.flatnonzero(np.abs(theta[idx] - rest_deg) > band)
+    if not len(bad):
+        return float(t[idx[0]])
+    if bad[-1] + 1 >= len(idx):
+        return None
+    return float(t[idx[bad[-1] + 1]])
+
+
+def rest_problems(
+    t: np.ndarray,
+    theta: np.ndarray,
+    t_lift: float,
+    drives: list[tuple[float, float]],
+    t_release: float | None,
+    p: MetricParams,
+) -> list[str]:
+    """Why the PWM windows around a lift are not "at rest with the load on"; [] when they are.
+
+    A window overlapping a drive (drive command to stop), a stop transient (from
+    the stop until the pitch holds within `band_deg` of its median in the
+    window) or, for the after window, a release of the load.
+    """
+    wins = {
+        "before": (t_lift - p.pwm_before_from_s, t_lift - p.pwm_before_to_s),
+        "after": (t_lift + p.pwm_after_from_s, t_lift + p.pwm_after_to_s),
+    }
+    out: list[str] = []
+    for name, (lo, hi) in wins.items():
+        over = [(d0, d1) for d0, d1 in drives if d0 <= hi and d1 >= lo]
+        before = [d1 for _, d1 in drives if d1 < lo]
+        m = _window(t, lo, hi)
+        if over:
+            d0, d1 = over[0]
+            out.append(
+                f"PWM {name} window {lo:.2f}-{hi:.2f} s overlaps driving ({d0:.2f}-{d1:.2f} s)"
+            )
+        elif before and m.any():
+            stop = max(before)
+            ts = settle_time(t, theta, stop, hi, float(np.median(theta[m])), p.band_deg)
+            if ts is None or ts > lo + 1e-9:
+                end = "never settles" if ts is None else f"settles at {ts:.2f} s"
+                out.append(
+                    f"PWM {name} window {lo:.2f}-{hi:.2f} s overlaps the stop transient "
+                    f"(stop at {stop:.2f} s, pitch {end})"
+                )
+        if name == "after" and t_release is not None and t_lift < t_release <= hi:
+            out.append(f"PWM after window {lo:.2f}-{hi:.2f} s: load released at {t_release:.2f} s")
+    return out

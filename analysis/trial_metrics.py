@@ -6,6 +6,7 @@ trials are in `analysis.report`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -34,9 +35,16 @@ METRIC_FIELDS = (
     "path_error_mean_cm",
     "path_error_rms_cm",
     "path_error_max_cm",
+    "waypoints_reached",
     "telemetry_rate_hz",
     "lost_frames",
 )
+
+
+# The trial fields before the metrics: outcome and why.
+ROW_FLAGS = ("success", "tip_over", "recovered", "finished", "failure")
+# The trial's identity beside the `trial` metadata keys (docs/file-format.md).
+ID_KEYS = ("trial_id", "campaign")
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,8 @@ class TrialResult:
     success: bool | None
     tip_over: bool | None
     recovered: bool | None
+    finished: bool
+    failure: str | None  # why the trial is not a success, short; None for a success
     onset_s: float | None
     peak_pitch_deg: float | None
     peak_pitch_signed_deg: float | None
@@ -64,6 +74,7 @@ class TrialResult:
     path_error_mean_cm: float | None
     path_error_rms_cm: float | None
     path_error_max_cm: float | None
+    waypoints_reached: int | None
     telemetry_rate_hz: float | None
     lost_frames: int | None
     warnings: tuple[str, ...]
@@ -77,7 +88,7 @@ class TrialResult:
     def as_dict(self) -> dict[str, Any]:
         """The trial's row of the JSON report, in the report's field order."""
         row: dict[str, Any] = {"file": self.file, **self.meta_fields}
-        for k in ("success", "tip_over", "recovered", *METRIC_FIELDS):
+        for k in ROW_FLAGS + METRIC_FIELDS:
             row[k] = getattr(self, k)
         row["warnings"] = list(self.warnings)
         return row
@@ -95,29 +106,24 @@ class _Work:
     extras: dict[str, Any] = field(default_factory=dict)
 
 
+def _times(trial: Trial, topic: str, col: str, value: str) -> list[float]:
+    df = trial.df(topic)
+    return [] if col not in df.columns else [float(t) for t in df.loc[df[col] == value, "t_s"]]
+
+
 def _events(trial: Trial, kind: str) -> list[float]:
-    df = trial.df(contract.TRIAL_EVENT.name)
-    if df.empty or "kind" not in df.columns:
-        return []
-    return [float(t) for t in df.loc[df["kind"] == kind, "t_s"]]
+    return _times(trial, contract.TRIAL_EVENT.name, "kind", kind)
 
 
 def _robot_events(trial: Trial, code: str) -> list[float]:
-    df = trial.df(contract.ROBOT_EVENT.name)
-    if df.empty or "code" not in df.columns:
-        return []
-    return [float(t) for t in df.loc[df["code"] == code, "t_s"]]
+    return _times(trial, contract.ROBOT_EVENT.name, "code", code)
 
 
 def _end_status(trial: Trial) -> str | None:
     df = trial.df(contract.TRIAL_EVENT.name)
-    if df.empty or "kind" not in df.columns:
-        return None
-    end = df.loc[df["kind"] == "end"]
-    if end.empty or "status" not in end.columns:
-        return None
-    v = end["status"].iloc[-1]
-    return str(v) if isinstance(v, str) else None
+    end = df.loc[df["kind"] == "end"] if "kind" in df.columns else df.iloc[:0]
+    v = end["status"].iloc[-1] if not end.empty and "status" in end.columns else None
+    return v if isinstance(v, str) else None
 
 
 def analyse(trial: Trial, params: M.MetricParams | None = None) -> TrialResult:
@@ -126,16 +132,20 @@ def analyse(trial: Trial, params: M.MetricParams | None = None) -> TrialResult:
     Raises `TrialLoadError` when the trial has no telemetry at all.
     """
     p = params or M.MetricParams()
-    entry: dict[str, Any] = {k: None for k in ("success", "tip_over", "recovered")}
+    entry: dict[str, Any] = {k: None for k in ROW_FLAGS}
     entry.update({k: None for k in METRIC_FIELDS})
     entry["warnings"] = list(trial.warnings)
+    entry["finished"] = bool(trial.finished)
     out = _Work(entry)
     _measure(out, trial, p)
     meta = trial.meta.trial
+    fields = meta.report_fields(trial.trial_meta)
+    for k in ID_KEYS:
+        fields.setdefault(k, trial.trial_meta.get(k) or None)
     return TrialResult(
         file=str(trial.path),
         meta=meta,
-        meta_fields=MappingProxyType(meta.report_fields(trial.trial_meta)),
+        meta_fields=MappingProxyType(fields),
         warnings=tuple(entry.pop("warnings")),
         onset=out.onset,
         peak=out.peak,
@@ -150,7 +160,6 @@ def analyse(trial: Trial, params: M.MetricParams | None = None) -> TrialResult:
 def _measure(out: _Work, trial: Trial, p: M.MetricParams) -> None:
     entry = out.entry
     warnings = entry["warnings"]
-    meta = trial.trial_meta
     tel = trial.telemetry
     if tel.empty:
         raise TrialLoadError("no telemetry in the file", trial.path)
@@ -176,40 +185,109 @@ def _measure(out: _Work, trial: Trial, p: M.MetricParams) -> None:
     drift = clock_drift_ppm(trial)
     if drift is not None and abs(drift) > 1000:
         warnings.append(f"robot clock drifts {drift:+.0f} ppm against the host")
-    # tip-over and success
-    tip = M.tipped(th, p) or bool(_robot_events(trial, "TIP")) or bool(_events(trial, "tip_over"))
-    entry["tip_over"] = tip
-    status = _end_status(trial)
-    completed = status == "ok"
-    if meta.get("scenario") == "navigation":
-        plan = trial.meta.plan
-        n_wp = len(plan.waypoints_cm) if plan is not None else 0
-        completed = n_wp > 0 and len(_events(trial, "waypoint_reached")) >= n_wp
-    if status is None:
-        warnings.append("no end event: the trial did not finish normally")
-    entry["success"] = (not tip) and completed
-    # disturbance response
+    _outcome(out, t, th, trial, p)
+    # disturbance response: where the scenario's profile says there is one
     _disturbance(out, t, th, trial, p)
     _pwm(out, tel, t, trial, p)
     _path(out, trial)
+
+
+def _tip_time(t: np.ndarray, th: np.ndarray, trial: Trial, p: M.MetricParams) -> float | None:
+    over = np.flatnonzero(np.abs(th) > p.tip_deg)
+    times = [float(t[over[0]])] if len(over) else []
+    times += _robot_events(trial, "TIP") + _events(trial, "tip_over")
+    return min(times) if times else None
+
+
+def _outcome(out: _Work, t: np.ndarray, th: np.ndarray, trial: Trial, p: M.MetricParams) -> None:
+    """tip_over, success, waypoints_reached, and `failure`: why it is not a success."""
+    entry, warnings = out.entry, out.entry["warnings"]
+    t_tip = _tip_time(t, th, trial, p)
+    entry["tip_over"] = t_tip is not None
+    if t_tip is not None:
+        warnings.append(f"tipped over at t = {t_tip:.2f} s")
+    status = _end_status(trial)
+    completed = status == "ok"
+    plan = trial.meta.plan
+    n_wp = len(plan.waypoints_cm) if plan is not None else 0
+    reached = len(_events(trial, "waypoint_reached"))
+    if plan is not None or trial.trial_meta.get("scenario") == "navigation":
+        entry["waypoints_reached"] = reached
+    failure = None
+    if trial.trial_meta.get("scenario") == "navigation":
+        completed = n_wp > 0 and reached >= n_wp
+        failure = None if completed else f"reached {reached} of {n_wp} waypoints"
+    if status is None:
+        warnings.append("no end event: the trial did not finish normally")
+        failure = failure or ("unfinished file" if not trial.finished else "no end event")
+    elif not completed and failure is None:
+        failure = f"ended with status {status}"
+    if t_tip is not None:
+        failure = f"tipped over at {t_tip:.2f} s"
+    entry["success"] = t_tip is None and completed
+    entry["failure"] = None if entry["success"] else failure
+
+
+def _onset(
+    out: _Work, t: np.ndarray, th: np.ndarray, trial: Trial, p: M.MetricParams
+) -> tuple[M.Onset, M.MetricParams] | None:
+    """The profile's reference time for peak and recovery, and the parameters to use."""
+    warnings = out.entry["warnings"]
+    scenario = trial.trial_meta.get("scenario")
+    prof = M.profile(scenario)
+    ev = _events(trial, "disturbance") or _robot_events(trial, "DISTURBANCE")
+    if ev:
+        return M.Onset(ev[0], "event"), p
+    if prof.disturbance == "event":
+        warnings.append(
+            f"no disturbance in a {scenario} trial and none recorded: peak and recovery do "
+            "not apply"
+        )
+        return None
+    if prof.disturbance == "lift":
+        lifts = _events(trial, "payload_lift") or _robot_events(trial, "LIFT")
+        if not lifts:
+            warnings.append("no payload lift recorded: peak and recovery not computed")
+            return None
+        t_l = lifts[0]
+        drives = [d0 - t_l for d0, _ in _drives(trial, float(t[-1])) if d0 > t_l]
+        if drives and drives[0] < p.window_s:
+            w = drives[0]
+            if w < p.steady_s + p.hold_s:
+                warnings.append(f"driving starts {w:.2f} s after the lift: no peak, no recovery")
+                return None
+            warnings.append(f"peak and recovery window cut to {w:.2f} s: driving starts then")
+            p = dataclasses.replace(p, window_s=w)
+        return M.Onset(t_l, "lift"), p
+    d = M.detect_onset(t, th, p)
+    if d is None:
+        warnings.append("no disturbance event and none detected: peak and recovery not computed")
+        return None
+    if not prof.known:
+        warnings.append(
+            f"scenario {scenario!r} has no metric profile: disturbance onset detected from pitch"
+        )
+    warnings.append(f"disturbance onset detected from pitch at t = {d:.2f} s (no event)")
+    return M.Onset(d, "detected"), p
+
+
+def _drives(trial: Trial, t_end: float) -> list[tuple[float, float]]:
+    """The drives (drive command to the next other command) of /ccu/command and /robot/ack."""
+    cmds: list[tuple[float, str]] = []
+    for df in (trial.df(contract.COMMAND.name), trial.df(contract.COMMAND_ACK.name)):
+        if not df.empty and {"command", "t_s"} <= set(df.columns):
+            cmds += [(float(a), str(b)) for a, b in zip(df["t_s"], df["command"], strict=True)]
+    return M.drive_intervals(cmds, t_end)
 
 
 def _disturbance(
     out: _Work, t: np.ndarray, th: np.ndarray, trial: Trial, p: M.MetricParams
 ) -> None:
     entry, warnings = out.entry, out.entry["warnings"]
-    ev = _events(trial, "disturbance")
-    if ev:
-        onset = M.Onset(ev[0], "event")
-    else:
-        d = M.detect_onset(t, th, p)
-        if d is None:
-            warnings.append(
-                "no disturbance event and none detected: peak and recovery not computed"
-            )
-            return
-        onset = M.Onset(d, "detected")
-        warnings.append(f"disturbance onset detected from pitch at t = {d:.2f} s (no event)")
+    found = _onset(out, t, th, trial, p)
+    if found is None:
+        return
+    onset, p = found
     out.onset = onset
     entry["onset_s"] = onset.t_s
     ref = M.baseline(t, th, onset.t_s, p)
@@ -238,6 +316,16 @@ def _pwm(out: _Work, tel: Any, t: np.ndarray, trial: Trial, p: M.MetricParams) -
     if not lifts:
         return
     side = trial.trial_meta.get("payload_side") or "right"
+    th = tel["pitch_deg"].to_numpy(dtype=float)
+    releases = [x for x in _robot_events(trial, "RELEASE") if x > lifts[0]]
+    rel = releases[0] if releases else None
+    problems = M.rest_problems(t, th, lifts[0], _drives(trial, float(t[-1])), rel, p)
+    if problems:
+        out.entry["warnings"].append(
+            "PWM increase and asymmetry not computed (robot not at rest with the load on): "
+            + "; ".join(problems)
+        )
+        return
     res = M.pwm_asymmetry(
         t,
         tel["pwm_left"].to_numpy(dtype=float),

@@ -4,10 +4,16 @@
 folder; the first request analyses them all into the SQLite cache; then the
 JSON list and the HTML trials page are timed through the real uvicorn server.
 Baseline in the same run: the first (analysing) request.
+
+Then the single flight (docs/web.md): the server's CPU time (utime + stime
+from /proc) for 20 concurrent first requests on a fresh folder, against one
+request on another fresh folder of the same files. One analysis per file makes
+the ratio about 1 (it was 29 before).
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import socket
 import statistics
@@ -34,6 +40,56 @@ def wait_until_up(proc: subprocess.Popen[bytes], url: str, timeout_s: float = 60
         except OSError:
             time.sleep(0.1)
     raise SystemExit(f"bench_web: twip-web did not answer within {timeout_s:.0f} s")
+
+
+def server_cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def first_load_cpu(files: int, concurrent: int) -> float:
+    """Server CPU seconds for `concurrent` simultaneous first /api/trials on a fresh folder."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    samples = sorted((ROOT / "sample_logs").glob("2026*.mcap"))
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        for i in range(files):
+            src = samples[i % len(samples)]
+            shutil.copy(src, d / f"{i:04d}_{src.name}")
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "web.cli", "--trials", str(d), "--port", str(port)],
+            stderr=subprocess.DEVNULL,
+            cwd=ROOT,
+        )
+        url = f"http://127.0.0.1:{port}"
+        try:
+            wait_until_up(proc, url)
+            before = server_cpu_s(proc.pid)
+            with ThreadPoolExecutor(concurrent) as pool:
+                list(
+                    pool.map(
+                        lambda _: urllib.request.urlopen(url + "/api/trials", timeout=600).read(),
+                        range(concurrent),
+                    )
+                )
+            return server_cpu_s(proc.pid) - before
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+
+
+def single_flight(files: int = 100) -> dict[str, float]:
+    one, twenty = first_load_cpu(files, 1), first_load_cpu(files, 20)
+    print(
+        f"web: {files} new trials: server CPU for 1 first request {one:.2f} s, "
+        f"20 concurrent {twenty:.2f} s: {twenty / one:.2f}x "
+        f"[{'ok' if twenty / one < 2 else 'MISSED'}]"
+    )
+    return {"cpu_1_s": one, "cpu_20_s": twenty, "cpu_ratio": twenty / one}
 
 
 def main() -> dict[str, float]:
@@ -74,8 +130,11 @@ def main() -> dict[str, float]:
         f"median {a:.0f} ms ({len(body) / 1e6:.1f} MB), trials page median {h:.0f} ms; "
         f"target <= 300 ms [{'ok' if max(a, h) <= 300 else 'MISSED'}]"
     )
-    return {"first_s": first, "api_ms": a, "html_ms": h}
+    return {"first_s": first, "api_ms": a, "html_ms": h, **single_flight()}
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--single-flight"]:
+        single_flight()
+    else:
+        main()

@@ -11,15 +11,17 @@ chosen DPI. Print at 100 % ("actual size"), and check one marker with a ruler.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 import cv2
 import numpy as np
 
 from ccu.vision import CORNER_IDS, DICT, ROBOT_ID
-from recorder.errors import ConfigError
+from recorder.errors import ConfigError, os_reason
 
 A4_CM = (21.0, 29.7)
 MARGIN_CM = 0.5
@@ -121,8 +123,32 @@ def parse_ids(text: str) -> list[int]:
     return ids
 
 
+def _check(a: argparse.Namespace) -> None:
+    """Every option checked before a page is drawn: a `ConfigError` naming the option."""
+    for opt, v in (
+        ("--robot-cm", a.robot_cm),
+        ("--corner-cm", a.corner_cm),
+        ("--target-cm", a.target_cm),
+    ):
+        if not math.isfinite(v) or v <= 0:
+            raise ConfigError(f"{opt} must be a finite number > 0, not {v:g}")
+    if a.dpi <= 0:
+        raise ConfigError(f"--dpi must be > 0, not {a.dpi}")
+    p = a.out
+    while not p.exists() and p.parent != p:
+        p = p.parent
+    if p.exists() and not p.is_dir():
+        what = "is a file, not a folder" if p == a.out else f"cannot be created: {p} is a file"
+        raise ConfigError(f"--out {a.out}: {what}")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see --help)\n")
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="twip-markers",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -135,15 +161,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--targets", default="1-5", help="target ids, e.g. 1-5,7 (1-45 are targets)")
     a = ap.parse_args(argv)
     try:
+        _check(a)
         specs = default_set(a.robot_cm, a.corner_cm, a.target_cm, parse_ids(a.targets))
         sheets = pages(specs, a.dpi)
     except ValueError as e:
         print(f"twip-markers: {e}", file=sys.stderr)
         return 2
-    a.out.mkdir(parents=True, exist_ok=True)
+    try:
+        a.out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"twip-markers: --out {a.out}: cannot create: {os_reason(e)}", file=sys.stderr)
+        return 2
     for i, sheet in enumerate(sheets, 1):
         path = a.out / f"markers_page{i}.png"
-        cv2.imwrite(str(path), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        if not cv2.imwrite(str(path), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9]):
+            print(f"twip-markers: {path}: cannot write", file=sys.stderr)
+            return 1
         print(path)
     print(
         f"twip-markers: {len(specs)} markers on {len(sheets)} A4 pages at {a.dpi} dpi in "

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import signal
 import sys
 import threading
 from pathlib import Path
+from typing import NoReturn
 
-from recorder.errors import TrialAborted, TwipError, WriteError
+from recorder.errors import ConfigError, TrialAborted, TwipError, WriteError
 from recorder.session import RecordOptions, record
 
 EPILOG = """\
 examples:
+  twip-record --campaign plan.toml --port sim --out trials/bump   a campaign (docs/campaigns.md)
   twip-record --port sim --scenario speed_bump --payload-g 20     simulated robot, in process
   twip-record --port /dev/rfcomm0 --scenario seesaw --payload-g 35 --controller pid
   twip-record --port socket://127.0.0.1:7000 --duration 30
@@ -23,8 +27,27 @@ The file is <out>/<YYYYmmdd-HHMMSS>_<scenario>_<payload>g_<controller>_t<NN>.mca
 """
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        """One line, naming the option (argparse's own text), exit 2."""
+        self.exit(2, f"{self.prog}: {message} (see --help)\n")
+
+
+# labels a campaign plan gives; on the command line with --campaign they are refused
+PLAN_LABELS = (
+    "scenario",
+    "payload_g",
+    "payload_side",
+    "controller",
+    "trial",
+    "mission",
+    "file",
+    "seed",
+)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="twip-record",
         description="Record a TWIP trial: serial telemetry (TWIP/1) and events into one MCAP file.",
         epilog=EPILOG,
@@ -38,6 +61,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "indexed FILE.recovered.mcap, then exit",
     )
     ap.add_argument("--output", type=Path, help="with --recover: where to write")
+    ap.add_argument(
+        "--campaign",
+        type=Path,
+        metavar="PLAN.toml",
+        help="run the campaign in this plan (docs/campaigns.md): every trial's labels "
+        "from the plan, progress in OUT/campaign.json, the same command resumes",
+    )
     ap.add_argument(
         "--port",
         help="serial device, pyserial URL (socket://, rfc2217://, loop://) or 'sim'",
@@ -61,15 +91,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--file", type=Path, help="write to this file instead of the default name")
     ap.add_argument(
         "--scenario",
-        default="flat",
-        help="flat, speed_bump, seesaw, payload_pickup, navigation or free text",
+        help="flat (default), speed_bump, seesaw, payload_pickup, navigation or free text",
     )
-    ap.add_argument("--payload-g", type=float, default=0.0, help="payload mass in grams")
-    ap.add_argument("--payload-side", choices=("left", "right"), default="right")
+    ap.add_argument("--payload-g", type=float, help="payload mass in grams (0)")
+    ap.add_argument("--payload-side", choices=("left", "right"), help="(right)")
     ap.add_argument(
         "--controller",
-        default="lqr",
-        help="lqr, pid or free text (sim: also lqr_published, pid_published)",
+        help="lqr (default), pid or free text (sim: also lqr_published, pid_published)",
     )
     ap.add_argument("--trial", type=int, help="trial number (default: next free in --out)")
     ap.add_argument("--note", default="", help="free-text note stored with the trial")
@@ -124,57 +152,82 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def main(argv: list[str] | None = None) -> int:
-    a = parse_args(argv)
-    if a.recover is not None:
-        from recorder.errors import RecoverError
-        from recorder.recover import recover
-
-        try:
-            r = recover(a.recover, a.output)
-        except RecoverError as e:
-            print(f"twip-record: {e}", file=sys.stderr)
-            return 1
-        state = "was already finished" if r.was_finished else "was unfinished"
-        print(
-            f"twip-record: {r.source} {state}; {r.messages} messages written to {r.output}"
-            f" ({r.salvaged_from_torn_chunk} salvaged from its torn last chunk)",
-            file=sys.stderr,
+def _positive(opt: str, v: float | None, *, zero_ok: bool = False) -> None:
+    if v is None:
+        return
+    if not math.isfinite(v) or (v < 0 if zero_ok else v <= 0):
+        raise ConfigError(
+            f"{opt} must be a finite number {'>= 0' if zero_ok else '> 0'}, not {v:g}"
         )
-        print(r.output)
-        return 0
-    if a.port is None:
-        print("twip-record: --port is required (or --recover FILE)", file=sys.stderr)
-        return 2
-    if a.mission is not None and a.camera == "none":
-        print("twip-record: --mission needs a camera (--camera SRC or sim)", file=sys.stderr)
-        return 2
-    if a.duration is not None and a.duration <= 0:
-        print("twip-record: --duration must be positive", file=sys.stderr)
-        return 2
-    try:
-        from recorder.csv_mode import CsvDecoder
 
-        columns = tuple(c.strip() for c in a.columns.split(","))
-        if a.fmt == "csv":
-            CsvDecoder(columns)
-    except ValueError as e:
-        print(f"twip-record: {e}", file=sys.stderr)
-        return 2
-    except Exception as e:
-        print(f"twip-record: recorder error, trial aborted and robot stopped: {e}", file=sys.stderr)
-        return 1
-    opts = RecordOptions(
+
+def _writable_dir(opt: str, d: Path) -> None:
+    """`d` is a folder we can write, or one we can create."""
+    p = d
+    while not p.exists():
+        if p.parent == p:
+            break
+        p = p.parent
+    if p.exists() and not p.is_dir():
+        what = "is a file, not a folder" if p == d else f"cannot be created: {p} is a file"
+        raise ConfigError(f"{opt} {d}: {what}")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ConfigError(f"{opt} {d}: {p} is not writable")
+
+
+def validate(a: argparse.Namespace) -> None:
+    """Every option checked before anything is opened: a `ConfigError` naming the option."""
+    if a.port is None:
+        raise ConfigError("--port is required (or --recover FILE)")
+    _positive("--payload-g", a.payload_g, zero_ok=True)
+    if a.trial is not None and a.trial < 1:
+        raise ConfigError(f"--trial must be >= 1, not {a.trial}")
+    if a.baud <= 0:
+        raise ConfigError(f"--baud must be > 0, not {a.baud}")
+    _positive("--duration", a.duration)
+    _positive("--marker-size-cm", a.marker_size_cm)
+    _positive("--arena-cm", a.arena_cm[0])
+    _positive("--arena-cm", a.arena_cm[1])
+    _positive("--camera-height-cm", a.camera_height_cm)
+    _positive("--px-per-cm", a.px_per_cm)
+    _positive("--marker-height-cm", a.marker_height_cm, zero_ok=True)
+    if not 0 <= a.robot_marker_id < 50:
+        raise ConfigError(f"--robot-marker-id must be 0-49 (DICT_4X4_50), not {a.robot_marker_id}")
+    if a.seed is not None and a.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, not {a.seed}")
+    _writable_dir("--out", a.out)
+    if a.file is not None:
+        if a.file.is_dir():
+            raise ConfigError(f"--file {a.file}: is a folder")
+        if not a.file.parent.is_dir():
+            raise ConfigError(f"--file {a.file}: the folder {a.file.parent} does not exist")
+    if a.campaign is None and a.mission is not None:
+        if a.camera == "none":
+            raise ConfigError("--mission needs a camera (--camera SRC or sim)")
+        from recorder.mission import Mission
+
+        Mission.load(a.mission)  # a MissionError names the file
+    from recorder.csv_mode import CsvDecoder
+
+    if a.fmt == "csv":
+        try:
+            CsvDecoder(tuple(c.strip() for c in a.columns.split(",")))
+        except ValueError as e:
+            raise ConfigError(f"--columns: {e}") from e
+
+
+def options(a: argparse.Namespace) -> RecordOptions:
+    return RecordOptions(
         port=a.port,
         out=a.out,
         baud=a.baud,
         fmt=a.fmt,
-        columns=columns,
+        columns=tuple(c.strip() for c in a.columns.split(",")),
         strict=a.strict,
-        scenario=a.scenario,
-        payload_g=a.payload_g,
-        payload_side=a.payload_side,
-        controller=a.controller,
+        scenario=a.scenario if a.scenario is not None else "flat",
+        payload_g=a.payload_g if a.payload_g is not None else 0.0,
+        payload_side=a.payload_side or "right",
+        controller=a.controller if a.controller is not None else "lqr",
         trial=a.trial,
         note=a.note,
         operator=a.operator,
@@ -194,6 +247,60 @@ def main(argv: list[str] | None = None) -> int:
         rerun=a.rerun,
         px_per_cm=a.px_per_cm,
     )
+
+
+def _recover(a: argparse.Namespace) -> int:
+    from recorder.errors import RecoverError
+    from recorder.recover import recover
+
+    try:
+        r = recover(a.recover, a.output)
+    except RecoverError as e:
+        print(f"twip-record: {e}", file=sys.stderr)
+        return 1
+    print(f"twip-record: {r.describe()}", file=sys.stderr)
+    if r.output is not None:
+        print(r.output)
+    return 0
+
+
+def _campaign(a: argparse.Namespace) -> int:
+    from recorder.campaign import load_plan
+    from recorder.campaign_run import CampaignRunner
+
+    given = [k for k in PLAN_LABELS if getattr(a, k) is not None]
+    if given:
+        opt = "--" + given[0].replace("_", "-")
+        raise ConfigError(
+            f"{opt}: with --campaign the plan {a.campaign} gives it (every trial's labels "
+            "and the seed come from the plan)"
+        )
+    plan = load_plan(a.campaign)
+    runner = CampaignRunner(plan, options(a), a.out, unattended=a.port == "sim")
+    return runner.run()
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    if a.recover is not None:
+        return _recover(a)
+    try:
+        validate(a)
+        if a.campaign is not None:
+            return _campaign(a)
+    except ConfigError as e:
+        print(f"twip-record: {e}", file=sys.stderr)
+        return 2
+    except (WriteError, TrialAborted) as e:
+        print(f"twip-record: {e}; the campaign stopped (the same command resumes)", file=sys.stderr)
+        return 1
+    except TwipError as e:
+        print(f"twip-record: {e}", file=sys.stderr)
+        return 2
+    return _record(options(a))
+
+
+def _record(opts: RecordOptions) -> int:
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -218,6 +325,12 @@ def main(argv: list[str] | None = None) -> int:
     ln = res.link
     for line in res.summaries:
         print(line, file=sys.stderr)
+    if res.telemetry == 0:
+        from recorder.campaign_run import no_telemetry_hint
+
+        print(f"{res.path}  [no telemetry] {no_telemetry_hint(opts)}", file=sys.stderr)
+        print(res.path)
+        return 1
     print(
         f"{res.path}  [{res.status}] {res.reason}; {res.telemetry} telemetry frames, "
         f"{ln['bad_checksum']} bad checksum, {ln['malformed']} malformed, "

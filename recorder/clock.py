@@ -5,9 +5,12 @@
 The estimator keeps the lower envelope of d = host_receive - robot: the
 smallest d in each one-second bin (the sample that met the least latency), and
 fits a line d = offset + drift * robot through the recent bin minima. Robot
-time is unwrapped across the 32-bit wrap; a backwards jump that is not a wrap
-is a reboot, which restarts the fit (the drift estimate is kept: it is a
-property of the crystal, not of the boot).
+time follows `recorder.robot_time.RobotClock`: unwrapped across the 32-bit
+wrap; a sample behind the timeline is one bad sample (kept out of the fit,
+published just after the latest good sample); a reboot (a `BOOT` event, or a backward
+step that persists) restarts the fit (the drift estimate is kept: it is a
+property of the crystal, not of the boot). A late (reordered) frame is placed
+on the current estimate without being observed.
 
 Pure: times are passed in, nothing reads a clock.
 """
@@ -56,12 +59,28 @@ class ClockEstimator:
         self.last_robot_ms: int | None = None  # unwrapped, of the latest sample
 
     def unwrap(self, t_ms: int) -> tuple[int, bool]:
-        """Unwrapped robot ms for a raw `t_ms`, and whether this sample is a reboot."""
+        """Unwrapped robot ms for a raw `t_ms`, and whether a reboot was confirmed by it."""
         return self._robot_clock.observe(t_ms)
 
-    def observe(self, t_ms: int, host_ns: int) -> int:
-        """Take one (robot millis, host receive time) pair; return the sample's host time."""
-        robot_ms, rebooted = self.unwrap(t_ms)
+    def observe(self, t_ms: int, host_ns: int, boot: bool = False) -> int:
+        """Take one (robot millis, host receive time) pair; return the sample's host time.
+
+        `boot`: the sample is the robot's `BOOT` event (a reboot when anything
+        came before it). A sample behind the timeline is not observed: its host
+        time is that of the latest good sample (or its receive time, if earlier).
+        """
+        rc = self._robot_clock
+        if boot:
+            before = rc.reboots
+            rc.restart(t_ms)
+            robot_ms, rebooted = t_ms, rc.reboots > before
+        else:
+            robot_ms, rebooted = rc.observe(t_ms)
+            if rc.behind:  # one bad sample: right after the latest good one, if known
+                last = self.last_robot_ms
+                if last is None or self.offset_ns is None:
+                    return host_ns
+                return min(host_ns, self.to_host_ns(last * _NS_PER_MS))
         self.last_robot_ms = robot_ms
         if rebooted:
             self.reboots += 1
@@ -86,10 +105,18 @@ class ClockEstimator:
             self.offset_ns = cand
         return min(host_ns, self.to_host_ns(robot_ns))
 
+    def place(self, t_ms: int, host_ns: int) -> int:
+        """The host time of a late (reordered) frame, under the current estimate; not observed."""
+        if self.offset_ns is None:
+            return host_ns
+        return min(host_ns, self.to_host_ns(self._robot_clock.place(t_ms) * _NS_PER_MS))
+
     def to_host_ns(self, robot_ns: int) -> int:
         """Host time of a robot time (of the current boot) under the current estimate."""
         off = self.offset_ns if self.offset_ns is not None else 0
-        return int(off + (1.0 + self.drift) * robot_ns)
+        # integer sum: a float near 1.7e18 ns has a 256 ns step, which would reorder
+        # samples read in one burst when they are sorted by publish time
+        return off + int((1.0 + self.drift) * robot_ns)
 
     def to_robot_ms(self, host_ns: int) -> float | None:
         """Robot ms (current boot, unwrapped) at a host time, under the current estimate."""

@@ -119,6 +119,8 @@ LINK_STATS_FIELDS: Final = (
     "malformed",
     "overlong",
     "lost_frames",
+    "duplicate",
+    "reordered",
 )
 LINK_STATS = Topic(
     "/link/stats",
@@ -289,6 +291,8 @@ TRIAL_KEYS: Final = (
     "operator",
     "notes",
     "software",
+    "trial_id",
+    "campaign",
 )
 ARENA_KEYS: Final = (
     "width_cm",

@@ -92,13 +92,17 @@ class TrialRecorder:
             if isinstance(f, RobotText):
                 self.writer.write(contract.ROBOT_TEXT.name, {"text": f.text}, host_ns, host_ns)
                 continue
-            pub = self.clock.observe(f.t_ms, host_ns)
+            if f.late:  # reordered on the link: placed on the estimate, not observed
+                pub = self.clock.place(f.t_ms, host_ns)
+            else:
+                boot = isinstance(f, RobotEvent) and f.code == "BOOT"
+                pub = self.clock.observe(f.t_ms, host_ns, boot=boot)
             if isinstance(f, Telemetry):
                 self.writer.write(contract.TELEMETRY.name, telemetry_message(f), host_ns, pub)
                 self.state.telemetry += 1
                 self.state.last_pitch_deg = f.pitch_deg
                 self.state.last_telemetry_ns = host_ns
-                if self.view is not None:
+                if self.view is not None and not f.late:
                     ms = self.clock.last_robot_ms or 0
                     if self._first_robot_ms is None:
                         self._first_robot_ms = ms

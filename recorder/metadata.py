@@ -54,6 +54,8 @@ class TrialMeta:
     operator: str = ""
     notes: str = ""
     software: str = ""
+    trial_id: str = ""  # a UUID: uuid4 at record time, uuid5 of the spec for batch files
+    campaign: str = ""  # the campaign plan's name, empty outside a campaign
     extra: dict[str, str] = field(default_factory=dict)  # keys of other tools, kept
 
     def to_record(self) -> dict[str, str]:
@@ -69,6 +71,8 @@ class TrialMeta:
             "operator": self.operator,
             "notes": self.notes,
             "software": self.software,
+            "trial_id": self.trial_id,
+            "campaign": self.campaign,
             **self.extra,
         }
 
@@ -86,6 +90,8 @@ class TrialMeta:
             operator=d.get("operator", ""),
             notes=d.get("notes", ""),
             software=d.get("software", ""),
+            trial_id=d.get("trial_id", ""),
+            campaign=d.get("campaign", ""),
             extra={k: v for k, v in d.items() if k not in contract.TRIAL_KEYS},
         )
 

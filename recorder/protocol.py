@@ -4,31 +4,32 @@ The decoder takes bytes in any split and returns frames; it never raises on
 input and counts everything it rejects. It has no I/O, no clock and no threads,
 so it is tested byte by byte without hardware.
 
-Choices the contract leaves open, made here (also in docs/protocol.md):
-
-- The 128-byte limit applies to the line without its `\\r\\n`.
-- `frames_ok` counts every accepted frame; `unchecked` is the subset that had
-  no `*CS` (accepted unless `strict`).
-- A printable line without `$` is robot text (`text_lines`, `/robot/text`);
-  non-printable bytes outside a frame, junk before a `$`, and a frame cut short
-  by a new `$` are `malformed`.
-- `seq` gaps among accepted frames are `lost_frames`. A backwards jump of
-  `t_ms` that is not a 32-bit wrap, or a `BOOT` event, is a reboot: the `seq`
-  expectation restarts and no gap is counted across it.
+The choices the contract leaves open (the 128-byte limit, what is `malformed`,
+the plausible range of each number, duplicates, reordering, lost frames,
+glitches and reboots) are documented in docs/protocol.md, "The decoder as
+implemented"; robot time follows `recorder.robot_time.RobotClock`.
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import reduce
 from operator import xor
 from typing import Final
 
-from recorder.robot_time import WRAP_MS, is_reboot
+from recorder.robot_time import WRAP_MS, RobotClock, step_ms
 
 MAX_LINE: Final = 128
-# A backwards step of t_ms counts as a wrap only from the top of the range.
+# Plausible ranges (inclusive); a value outside is `malformed`.
+PITCH_RANGE_DEG: Final = 180.0
+RATE_RANGE_DPS: Final = 5000.0
+PWM_RANGE: Final = 255
+ENC_MIN: Final = -(2**31)
+ENC_MAX: Final = 2**31 - 1
+# How far back (in seq and in t_ms) a frame may arrive late and still be placed.
+SEQ_WINDOW: Final = 8
+LATE_MAX_MS: Final = 10_000
 _HEX: Final = frozenset(b"0123456789abcdefABCDEF")
 # The tail of a frame whose start was lost (e.g. a half line after a reconnect).
 _FRAGMENT: Final = re.compile(rb"\*[0-9A-Fa-f]{2}$")
@@ -45,6 +46,7 @@ class Telemetry:
     enc_left: int | None = None
     enc_right: int | None = None
     checked: bool = True
+    late: bool = False  # reordered: arrived after a frame with a later seq
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,6 +56,7 @@ class RobotEvent:
     code: str
     text: str = ""
     checked: bool = True
+    late: bool = False  # reordered: arrived after a frame with a later seq
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,6 +65,7 @@ class CommandAck:
     seq: int
     command: str
     checked: bool = True
+    late: bool = False  # reordered: arrived after a frame with a later seq
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +74,7 @@ class RobotText:
 
 
 Frame = Telemetry | RobotEvent | CommandAck | RobotText
+_Seqd = Telemetry | RobotEvent | CommandAck  # the frames with a seq
 
 
 @dataclass(slots=True)
@@ -83,24 +88,17 @@ class LinkCounters:
     malformed: int = 0
     overlong: int = 0
     lost_frames: int = 0
+    duplicate: int = 0
+    reordered: int = 0
     text_lines: int = 0
-    reboots: int = 0
+    reboots: int = 0  # not on /link/stats: the clock's robot_reboots is
 
     @property
     def errors(self) -> int:
         return self.bad_checksum + self.malformed + self.overlong
 
     def as_dict(self) -> dict[str, int]:
-        return {
-            "bytes": self.bytes,
-            "frames_ok": self.frames_ok,
-            "unchecked": self.unchecked,
-            "bad_checksum": self.bad_checksum,
-            "malformed": self.malformed,
-            "overlong": self.overlong,
-            "lost_frames": self.lost_frames,
-            "text_lines": self.text_lines,
-        }
+        return {k: v for k, v in asdict(self).items() if k != "reboots"}
 
 
 def checksum(body: bytes) -> int:
@@ -123,12 +121,15 @@ def _int(b: bytes, lo: int, hi: int) -> int:
     return v
 
 
-def _float(b: bytes) -> float:
+def _float(b: bytes, limit: float) -> float:
+    """A finite number within ±`limit` (NaN, infinities and `1e308` are refused)."""
+    if b[:1] not in b"-0123456789." or not b.isascii():
+        raise _Invalid
     try:
         v = float(b)
     except ValueError:
         raise _Invalid from None
-    if v != v or v in (float("inf"), float("-inf")) or b[:1] not in b"-0123456789.":
+    if not -limit <= v <= limit:  # also false for NaN
         raise _Invalid
     return v
 
@@ -137,46 +138,29 @@ def _parse_body(body: bytes, checked: bool) -> Frame:
     fields = body.split(b",")
     kind = fields[0]
     n = len(fields)
+    if kind not in (b"T", b"E", b"A") or n < 4:
+        raise _Invalid
+    t_ms, seq = _int(fields[1], 0, WRAP_MS - 1), _int(fields[2], 0, 255)
     if kind == b"T":
         if n not in (6, 7, 9):
             raise _Invalid
-        rate = _float(fields[6]) if n >= 7 else None
-        enc_l = _int(fields[7], -(2**31), 2**31 - 1) if n == 9 else None
-        enc_r = _int(fields[8], -(2**31), 2**31 - 1) if n == 9 else None
-        return Telemetry(
-            _int(fields[1], 0, WRAP_MS - 1),
-            _int(fields[2], 0, 255),
-            _float(fields[3]),
-            _int(fields[4], -255, 255),
-            _int(fields[5], -255, 255),
-            rate,
-            enc_l,
-            enc_r,
-            checked,
-        )
+        pitch = _float(fields[3], PITCH_RANGE_DEG)
+        pwm_l, pwm_r = (_int(f, -PWM_RANGE, PWM_RANGE) for f in fields[4:6])
+        rate = _float(fields[6], RATE_RANGE_DPS) if n >= 7 else None
+        enc_l = _int(fields[7], ENC_MIN, ENC_MAX) if n == 9 else None
+        enc_r = _int(fields[8], ENC_MIN, ENC_MAX) if n == 9 else None
+        return Telemetry(t_ms, seq, pitch, pwm_l, pwm_r, rate, enc_l, enc_r, checked)
     if kind == b"E":
-        if n < 4:
-            raise _Invalid
         code = fields[3]
         if not (code.replace(b"_", b"").isalnum() and code.isupper() and code.isascii()):
             raise _Invalid
         text = b",".join(fields[4:])
         if not text.isascii():
             raise _Invalid
-        return RobotEvent(
-            _int(fields[1], 0, WRAP_MS - 1),
-            _int(fields[2], 0, 255),
-            code.decode(),
-            text.decode(),
-            checked,
-        )
-    if kind == b"A":
-        if n != 4 or len(fields[3]) != 1 or not fields[3].isalpha():
-            raise _Invalid
-        return CommandAck(
-            _int(fields[1], 0, WRAP_MS - 1), _int(fields[2], 0, 255), fields[3].decode(), checked
-        )
-    raise _Invalid
+        return RobotEvent(t_ms, seq, code.decode(), text.decode(), checked)
+    if n != 4 or len(fields[3]) != 1 or not fields[3].isalpha():
+        raise _Invalid
+    return CommandAck(t_ms, seq, fields[3].decode(), checked)
 
 
 def _printable(line: bytes) -> bool:
@@ -191,18 +175,24 @@ class Decoder:
         self.stats = LinkCounters()
         self._buf = bytearray()
         self._discarding = False  # inside an overlong line, until '\n' or '$'
-        self._last_seq: int | None = None
-        self._last_t_ms: int | None = None
+        self.clock = RobotClock()  # robot time, for reboots (shared rule)
+        self._front: int | None = None  # the latest seq in sequence
+        self._recent: dict[int, _Seqd] = {}  # seq -> last frame, up to SEQ_WINDOW behind
+        self._missing: set[int] = set()  # seqs counted lost, up to SEQ_WINDOW behind
+        self._held: tuple[_Seqd, int] | None = None  # a frame behind the timeline, its gap
 
     def reset_sequence(self) -> None:
         """Forget the `seq` expectation (after a reconnect: no gap is known)."""
-        self._last_seq = None
+        self._front = None
+        self._recent.clear()
+        self._missing.clear()
+        self._held = None
 
     def reset(self) -> None:
         """After a reconnect: drop the partial line and the `seq` expectation."""
         self._buf.clear()
         self._discarding = False
-        self._last_seq = None
+        self.reset_sequence()
 
     def feed(self, data: bytes) -> list[Frame]:
         self.stats.bytes += len(data)
@@ -296,21 +286,73 @@ class Decoder:
             st.malformed += 1
             return
         assert not isinstance(parsed, RobotText)
-        self._track(parsed)
+        kept = self._track(parsed)
+        if kept is None:
+            return
         st.frames_ok += 1
         if not checked:
             st.unchecked += 1
-        out.append(parsed)
+        out.append(kept)
 
-    def _track(self, f: Telemetry | RobotEvent | CommandAck) -> None:
-        last_t = self._last_t_ms
-        rebooted = (isinstance(f, RobotEvent) and f.code == "BOOT") or is_reboot(last_t, f.t_ms)
-        if rebooted and last_t is not None:
-            self.stats.reboots += 1
-        self._last_t_ms = f.t_ms
-        if self._last_seq is not None and not rebooted:
-            self.stats.lost_frames += (f.seq - self._last_seq - 1) % 256
-        self._last_seq = f.seq
+    def _track(self, f: _Seqd) -> _Seqd | None:
+        """`seq` and robot-time bookkeeping; the frame to pass on, or None for a copy."""
+        st = self.stats
+        front = self._front
+        seen = self._recent.get(f.seq)
+        if seen is not None and type(seen) is type(f) and seen.t_ms == f.t_ms:
+            st.duplicate += 1
+            return None
+        if isinstance(f, RobotEvent) and f.code == "BOOT":
+            before = self.clock.reboots
+            self.clock.restart(f.t_ms)
+            st.reboots += self.clock.reboots - before
+            self.reset_sequence()
+            self._advance(f)
+            return f
+        last_t = self.clock.last_raw_ms
+        if (
+            front is not None
+            and last_t is not None
+            and 1 <= (front - f.seq) % 256 <= SEQ_WINDOW
+            and -LATE_MAX_MS <= step_ms(last_t, f.t_ms) <= 0
+        ):
+            st.reordered += 1
+            if f.seq in self._missing:
+                self._missing.discard(f.seq)
+                st.lost_frames -= 1  # it was counted lost, and it came after all
+            self._recent[f.seq] = f
+            return replace(f, late=True)
+        held = self._held
+        self._held = None
+        _, rebooted = self.clock.observe(f.t_ms)
+        if rebooted and held is not None:
+            st.reboots += 1
+            st.lost_frames = max(0, st.lost_frames - held[1])  # no gap across a reboot
+            self.reset_sequence()
+            self._advance(held[0])
+            front = held[0].seq
+        gap = 0
+        if front is not None:
+            if f.seq == front:
+                st.duplicate += 1  # a new frame with a repeated seq: kept
+            else:
+                gap = (f.seq - front - 1) % 256
+                st.lost_frames += gap
+                self._missing.update((f.seq - k) % 256 for k in range(1, min(gap, SEQ_WINDOW) + 1))
+        if self.clock.behind:
+            self._held = (f, gap)
+        self._advance(f)
+        return f
+
+    def _advance(self, f: _Seqd) -> None:
+        self._front = f.seq
+        recent = self._recent
+        recent[f.seq] = f
+        recent.pop((f.seq - SEQ_WINDOW - 1) % 256, None)  # the usual step of 1
+        if len(recent) > SEQ_WINDOW + 1 or self._missing:
+            keep = {(f.seq - k) % 256 for k in range(SEQ_WINDOW + 1)}
+            self._recent = {s: g for s, g in recent.items() if s in keep}
+            self._missing &= keep
 
 
 # ----------------------------------------------------------------------------- encoder

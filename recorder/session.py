@@ -15,6 +15,7 @@ import re
 import sys
 import threading
 import time
+import uuid
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +33,14 @@ from recorder.protocol import Decoder
 from recorder.status import StatusLine
 from recorder.writer import SOFTWARE, TrialWriter
 
-__all__ = ["LinkError", "RecordOptions", "RecordResult", "next_trial_index", "record"]
+__all__ = [
+    "LinkError",
+    "RecordOptions",
+    "RecordResult",
+    "label_warnings",
+    "next_trial_index",
+    "record",
+]
 
 
 @dataclass(frozen=True)
@@ -69,6 +77,8 @@ class RecordOptions:
     marker_height_cm: float | None = None  # enables the marker height/lean correction
     px_per_cm: float | None = None
     rerun: str | None = None  # live Rerun view: spawn, serve, PATH.rrd or a rerun+http URL
+    trial_id: str | None = None  # None: a fresh uuid4 for this recording
+    campaign: str = ""  # the campaign plan's name (twip-record --campaign)
 
 
 @dataclass
@@ -81,6 +91,7 @@ class RecordResult:
     commands_sent: list[str]
     participants: dict[str, Any] = field(default_factory=dict)  # name -> its result()
     summaries: list[str] = field(default_factory=list)  # one line each, for the operator
+    trial_id: str = ""
 
 
 def next_trial_index(out: Path, scenario: str, payload_g: float, controller: str) -> int:
@@ -114,8 +125,30 @@ def record(
         ctx.path, ctx.recorder, ctx.send = path, rec, _sender(link, ctx.commands)
         parts = [stack.enter_context(p) for p in plugins.participants(ctx)]
         trial = _LiveTrial(ctx, source, link, rec, parts, stop or threading.Event())
-        trial.run(_trial_meta(opts, source, index))
-    return trial.result()
+        meta = _trial_meta(opts, source, index)
+        trial.run(meta)
+    res = trial.result()
+    res.trial_id = meta.trial_id
+    return res
+
+
+def label_warnings(opts: RecordOptions, mission: Mission | None) -> list[str]:
+    """Labels that contradict the setup: each a sentence naming the option at fault."""
+    out = []
+    acts = {a for w in (mission.waypoints if mission else ()) for a in w.actions}
+    lifting = sorted(acts & {"grip", "lift"})
+    if lifting and opts.payload_g == 0:
+        name = f"mission {mission.name!r}" if mission and mission.name else "the mission"
+        out.append(
+            f"--payload-g is 0 but {name} has a {'/'.join(lifting)} action: "
+            "the trial is labelled 0 g though the robot picks up a payload"
+        )
+    if opts.scenario == "navigation" and mission is None:
+        out.append(
+            "--scenario navigation without a mission and camera: nothing drives the robot "
+            "through the course (give --camera and --mission)"
+        )
+    return out
 
 
 def _mission(opts: RecordOptions, source: LinkSource) -> Mission | None:
@@ -154,6 +187,8 @@ def _trial_meta(opts: RecordOptions, source: LinkSource, index: int) -> TrialMet
         operator=opts.operator,
         notes=opts.note,
         software=SOFTWARE,
+        trial_id=opts.trial_id or str(uuid.uuid4()),
+        campaign=opts.campaign,
     )
 
 
@@ -197,6 +232,9 @@ class _LiveTrial:
                 rec.writer.metadata(name, m)
             text = f"recording {self.opts.port} at {self.opts.baud} bit/s"
             rec.trial_event("start", text, time.time_ns())
+            for w in label_warnings(self.opts, self.ctx.mission):
+                print(f"twip-record: warning: {w}", file=self.ctx.log, flush=True)
+                rec.trial_event("note", f"label warning: {w}", time.time_ns())
             self.source.start()
             for p in self.parts:
                 p.start(self.ctx)

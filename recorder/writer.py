@@ -5,14 +5,23 @@ Chunks are closed when they would pass 1 MiB and at least every
 at most that interval. Channels are registered on first use, so a file holds
 only the topics it has data for. Thread-safe: the camera path and the telemetry
 path share one writer.
+
+JSON is strict (`allow_nan=False`): `NaN` and `Infinity` are not JSON. A
+non-finite number reaching the writer is a bug upstream (the decoder refuses
+them); the recording must not die of it, so the value is written as `null`,
+counted in `non_finite`, and a `NonFiniteWarning` is issued (an error under
+the test suite's warnings-as-errors, so tests catch the bug loudly).
+A header that cannot be written (a full disk at start) leaves no file behind.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import threading
+import warnings
 from pathlib import Path
 from typing import IO, Any
 
@@ -37,12 +46,28 @@ def _software() -> str:
 SOFTWARE = _software()
 
 
+class NonFiniteWarning(RuntimeWarning):
+    """A NaN or infinity reached the trial writer; it was written as null."""
+
+
+def _finite(v: Any) -> Any:
+    """`v` with every non-finite float replaced by None (for strict JSON)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    return v
+
+
 class TrialWriter:
     def __init__(
         self,
         path: str | Path,
         flush_interval_s: float = 0.5,
         stream: IO[bytes] | None = None,
+        library: str = SOFTWARE,
     ) -> None:
         self.path = Path(path)
         self._own = stream is None
@@ -60,8 +85,14 @@ class TrialWriter:
         self._flush_ns = int(flush_interval_s * 1e9)
         self._last_flush_ns: int | None = None
         self.messages = 0
+        self.non_finite = 0  # messages that had a NaN or infinity, written with null
         self.closed = False
-        self._guard(lambda: self._writer.start(profile="", library=SOFTWARE))
+        try:  # the header reaches the disk now: a full disk at start leaves no file
+            self._guard(lambda: self._writer.start(profile="", library=library))
+            self._guard(self._stream.flush)
+        except WriteError:
+            self.abandon()
+            raise
 
     def _guard(self, fn: Any) -> Any:
         try:
@@ -85,24 +116,53 @@ class TrialWriter:
         return cid
 
     def register_raw_channel(
-        self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, encoding: str
+        self,
+        topic: str,
+        schema_name: str,
+        schema_encoding: str,
+        schema: bytes,
+        encoding: str,
+        metadata: dict[str, str] | None = None,
     ) -> None:
-        """A non-JSON channel (the protobuf camera images)."""
+        """A channel with the schema given (the protobuf camera images; a recovered file's
+        channels). An empty `schema_name` registers the channel without a schema."""
         with self._lock:
             if topic in self._channels:
                 return
-            sid = self._writer.register_schema(schema_name, schema_encoding, schema)
-            self._channels[topic] = self._writer.register_channel(topic, encoding, sid)
-            self._chunk_bytes += len(schema) + 2 * _RECORD_OVERHEAD
+            sid = 0
+            if schema_name:
+                sid = self._writer.register_schema(schema_name, schema_encoding, schema)
+            self._channels[topic] = self._writer.register_channel(
+                topic, encoding, sid, metadata or {}
+            )
+            self._chunk_bytes += len(schema) + len(str(metadata or "")) + 2 * _RECORD_OVERHEAD
 
     # ------------------------------------------------------------------ writing
     def write(
         self, topic: str, message: dict[str, Any], log_time_ns: int, publish_time_ns: int
     ) -> None:
-        data = json.dumps(message, separators=(",", ":")).encode()
+        try:
+            data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+        except ValueError:  # NaN or infinity: a bug upstream, but never a lost recording
+            data = json.dumps(_finite(message), separators=(",", ":"), allow_nan=False).encode()
+            with self._lock:
+                self.non_finite += 1
+            warnings.warn(
+                f"{self.path}: a non-finite number in a {topic} message, written as null",
+                NonFiniteWarning,
+                stacklevel=2,
+            )
         self.write_bytes(topic, data, log_time_ns, publish_time_ns)
 
-    def write_bytes(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+    def write_bytes(
+        self,
+        topic: str,
+        data: bytes,
+        log_time_ns: int,
+        publish_time_ns: int,
+        sequence: int | None = None,
+    ) -> None:
+        """Write one message; `sequence` defaults to the writer's message count."""
         with self._lock:
             if self.closed:
                 raise WriteError(f"{self.path} is already closed")
@@ -113,7 +173,11 @@ class TrialWriter:
             self._chunk_bytes += size
             self._guard(
                 lambda: self._writer.add_message(
-                    cid, log_time_ns, data, publish_time_ns, sequence=self.messages & 0xFFFFFFFF
+                    cid,
+                    log_time_ns,
+                    data,
+                    publish_time_ns,
+                    sequence=(self.messages if sequence is None else sequence) & 0xFFFFFFFF,
                 )
             )
             self.messages += 1
@@ -171,9 +235,19 @@ class TrialWriter:
                         self._stream.close()
 
     def abandon(self) -> None:
-        """Close the stream without finishing (after a write error)."""
+        """Close the stream without finishing (after a write error). A file of ours that
+        holds nothing on disk (its header never got there) is removed."""
         with self._lock:
             self.closed = True
-            if self._own:
+            if not self._own:
+                return
+            empty = False
+            with contextlib.suppress(OSError, ValueError):
+                st = os.fstat(self._stream.fileno())
+                same = os.stat(self.path).st_ino == st.st_ino
+                empty = same and st.st_size == 0
+            with contextlib.suppress(OSError, ValueError):
+                self._stream.close()
+            if empty:
                 with contextlib.suppress(OSError):
-                    self._stream.close()
+                    self.path.unlink()

@@ -46,11 +46,14 @@ def trials(out: Path = HERE, jobs: int | None = None) -> None:
     specs = []
     for i, (sc, pg, ctrl, n) in enumerate(SET):
         specs += matrix_specs(out, n, SEED + i, [sc], [pg], [ctrl])
-    run_specs(specs, jobs=jobs or os.cpu_count())
-    # a file as a killed recorder leaves it: cut in the middle of its data
-    src = next(s.path for s in specs if "speed_bump_20g_lqr" in s.path.name)
-    data = src.read_bytes()
+    # a file as a killed recorder leaves it: a trial of its own (trial 3 of the
+    # condition, its own trial_id), cut in the middle of its data
+    cut = matrix_specs(out / ".unfinished", 3, SEED, ["speed_bump"], [20.0], ["lqr"])[-1]
+    cut.path.parent.mkdir(exist_ok=True)
+    run_specs([*specs, cut], jobs=jobs or os.cpu_count())
+    data = cut.path.read_bytes()
     (out / UNFINISHED).write_bytes(data[: int(len(data) * 0.6)])
+    shutil.rmtree(cut.path.parent)
 
 
 def golden() -> None:

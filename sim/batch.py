@@ -13,6 +13,7 @@ import itertools
 import os
 import sys
 import time
+import uuid
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -57,6 +58,16 @@ def trial_seed(seed: int, *key: object) -> int:
     return int(np.random.SeedSequence(words).generate_state(1)[0])
 
 
+def spec_trial_id(spec: TrialSpec) -> str:
+    """The batch file's `trial_id`: a uuid5 of its spec, so the same spec gives the same file."""
+    s = spec.setup
+    name = (
+        f"twip-sim:{s.scenario}:{s.payload_g:g}g:{s.payload_side}:{s.controller}"
+        f":t{spec.trial_index}:seed{s.seed}"
+    )
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, name))
+
+
 def simulate_trial(spec: TrialSpec, extra_s: float = 1.0) -> TrialOutcome:
     """Run one trial to the end of its scenario (plus `extra_s`) and write its file."""
     wall0 = time.perf_counter()
@@ -77,6 +88,7 @@ def simulate_trial(spec: TrialSpec, extra_s: float = 1.0) -> TrialOutcome:
         operator="twip-sim matrix",
         notes=robot.scenario.description,
         software=SOFTWARE,
+        trial_id=spec_trial_id(spec),
     )
     writer.metadata(contract.META_TRIAL, meta.to_record())
     writer.metadata(contract.META_SIM, robot.metadata())

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
 import time
 from pathlib import Path
 
+from recorder.errors import ConfigError, LinkError, os_reason
 from sim.params import CONTROLLERS
 from sim.scenarios import SCENARIOS
 
@@ -39,7 +41,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = ap.add_subparsers(dest="cmd", required=True)
-    s = sub.add_parser("serve", help="run the robot in real time on a pseudo-terminal")
+    s = sub.add_parser(
+        "serve",
+        help="run the robot in real time on a pseudo-terminal; its scenario starts "
+        "for each recorder that opens the link",
+    )
     _trial_args(s)
     s.add_argument("--link", type=Path, help="also make this symlink to the pty (stable path)")
     s.add_argument(
@@ -48,7 +54,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="PORT",
         help="serve the link on 127.0.0.1:PORT instead of a pty (0: any free port)",
     )
-    s.add_argument("--duration", type=float, help="seconds to run (default: until stopped)")
+    s.add_argument(
+        "--duration", type=float, help="seconds to run, idle time included (default: until stopped)"
+    )
     s.add_argument(
         "--camera-port",
         type=int,
@@ -87,9 +95,70 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def _number(opt: str, v: float | None, lo: float = 0.0, zero_ok: bool = False) -> None:
+    """`v` finite and > lo (>= lo with zero_ok), or a `ConfigError` naming `opt`."""
+    if v is None:
+        return
+    if not math.isfinite(v) or v < lo or (v == lo and not zero_ok):
+        rel = ">=" if zero_ok else ">"
+        raise ConfigError(f"{opt} must be a finite number {rel} {lo:g}, not {v!r}")
+
+
+def _port(opt: str, v: int | None) -> None:
+    if v is not None and not 0 <= v <= 65535:
+        raise ConfigError(f"{opt} must be a TCP port 0-65535 (0: any free port), not {v}")
+
+
+def validate(a: argparse.Namespace) -> None:
+    """Every option checked before anything starts: a `ConfigError` naming the option."""
+    if a.cmd == "serve":
+        _number("--payload-g", a.payload_g, zero_ok=True)
+        _number("--baud", a.baud)
+        _number("--telemetry-hz", a.telemetry_hz)
+        _number("--duration", a.duration)
+        for opt, v in (("--corrupt", a.corrupt), ("--noise", a.noise)):
+            _number(opt, v, zero_ok=True)
+            if v > 1:
+                raise ConfigError(f"{opt} is a fraction of frames, 0-1, not {v!r}")
+        if not math.isfinite(a.clock_drift_ppm):
+            raise ConfigError(f"--clock-drift-ppm must be finite, not {a.clock_drift_ppm!r}")
+        if a.t0_ms < 0:
+            raise ConfigError(f"--t0-ms must be >= 0, not {a.t0_ms}")
+        _port("--tcp", a.tcp)
+        _port("--camera-port", a.camera_port)
+        for opt, path in (("--link", a.link), ("--sent-log", a.sent_log)):
+            if path is not None and not path.parent.is_dir():
+                raise ConfigError(f"{opt} {path}: the folder {path.parent} does not exist")
+    else:
+        if a.trials < 1:
+            raise ConfigError(f"--trials must be >= 1, not {a.trials}")
+        if a.jobs is not None and a.jobs < 1:
+            raise ConfigError(f"--jobs must be >= 1, not {a.jobs}")
+        try:
+            payloads = [float(p) for p in a.payloads.split(",")]
+        except ValueError:
+            raise ConfigError(
+                f"--payloads must be grams, comma-separated: {a.payloads!r}"
+            ) from None
+        for g in payloads:
+            _number("--payloads", g, zero_ok=True)
+        for opt, given, known in (
+            ("--scenarios", a.scenarios, SCENARIOS),
+            ("--controllers", a.controllers, CONTROLLERS),
+        ):
+            names = [n for n in given.split(",") if n]
+            bad = [n for n in names if n not in known]
+            if bad or not names:
+                raise ConfigError(f"{opt}: unknown {bad or given!r} (known: {', '.join(known)})")
+
+
 def serve(a: argparse.Namespace) -> int:
-    from sim.live import LiveSim, PtyEndpoint, TcpEndpoint
+    from sim.live import LiveSim, PtyEndpoint, TcpEndpoint, warm_up_kernel
     from sim.robot import SimRobot, TrialSetup
+
+    # compiled (or loaded from numba's cache) before the port is announced, so no
+    # recorder that attaches waits through a compile stall
+    compile_s = warm_up_kernel()
 
     setup = TrialSetup(
         scenario=a.scenario,
@@ -104,9 +173,15 @@ def serve(a: argparse.Namespace) -> int:
         script=not a.no_script,
     )
     robot = SimRobot(setup)
-    endpoint: PtyEndpoint | TcpEndpoint = (
-        TcpEndpoint(a.tcp) if a.tcp is not None else PtyEndpoint(a.link)
-    )
+    try:
+        endpoint: PtyEndpoint | TcpEndpoint = (
+            TcpEndpoint(a.tcp) if a.tcp is not None else PtyEndpoint(a.link, hold_slave=False)
+        )
+    except OSError as e:
+        what = f"--tcp {a.tcp}: cannot listen on 127.0.0.1" if a.tcp is not None else "the pty"
+        if a.tcp is None and a.link is not None:
+            what = f"--link {a.link}: cannot make the pty or its symlink"
+        raise LinkError(f"{what}: {os_reason(e)}") from e
     log = open(a.sent_log, "w") if a.sent_log else None
     sim = LiveSim(
         robot,
@@ -115,6 +190,8 @@ def serve(a: argparse.Namespace) -> int:
         corrupt_fraction=a.corrupt,
         noise_fraction=a.noise,
         fault_seed=a.seed,
+        arm_on_attach=True,
+        announce=lambda line: print(f"twip-sim: {line}", file=sys.stderr, flush=True),
     )
     stop = threading.Event()
 
@@ -142,7 +219,8 @@ def serve(a: argparse.Namespace) -> int:
         print(f"twip-sim: camera on {mjpeg.url}", flush=True)
     print(
         f"twip-sim: {a.scenario}, {a.controller}, {a.payload_g:g} g, seed {a.seed}, "
-        f"{a.baud} bit/s; Ctrl-C to stop",
+        f"{a.baud} bit/s (kernel ready in {compile_s:.1f} s); balancing idle until a "
+        "recorder opens the link; Ctrl-C to stop",
         file=sys.stderr,
         flush=True,
     )
@@ -155,7 +233,8 @@ def serve(a: argparse.Namespace) -> int:
         if log:
             log.close()
     print(
-        f"twip-sim: stopped at t = {sim.robot.t_s:.1f} s after {sim.reboots} reboots; "
+        f"twip-sim: stopped at t = {sim.robot.t_s:.1f} s after {sim.reboots} reboots, "
+        f"{sim.recordings} recordings; "
         f"commands received: {''.join(sim.commands) or '-'}",
         file=sys.stderr,
     )
@@ -165,17 +244,9 @@ def serve(a: argparse.Namespace) -> int:
 def matrix(a: argparse.Namespace) -> int:
     from sim.batch import matrix_specs, progress_bar, run_specs
 
-    try:
-        payloads = [float(p) for p in a.payloads.split(",")]
-    except ValueError:
-        print(f"twip-sim: --payloads must be numbers: {a.payloads!r}", file=sys.stderr)
-        return 2
+    payloads = [float(p) for p in a.payloads.split(",")]
     scen = [s for s in a.scenarios.split(",") if s]
     ctrls = [c for c in a.controllers.split(",") if c]
-    bad = [s for s in scen if s not in SCENARIOS] + [c for c in ctrls if c not in CONTROLLERS]
-    if bad or a.trials < 1:
-        print(f"twip-sim: unknown scenario/controller {bad} or --trials < 1", file=sys.stderr)
-        return 2
     specs = matrix_specs(a.out, a.trials, a.seed, scen, payloads, ctrls)
     t0 = time.perf_counter()
     outs = run_specs(specs, a.jobs, progress_bar(sys.stderr))
@@ -192,9 +263,18 @@ def matrix(a: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
-    if a.cmd == "serve":
-        return serve(a)
-    return matrix(a)
+    try:
+        validate(a)
+    except ConfigError as e:
+        print(f"twip-sim {a.cmd}: {e}", file=sys.stderr)
+        return 2
+    try:
+        if a.cmd == "serve":
+            return serve(a)
+        return matrix(a)
+    except LinkError as e:
+        print(f"twip-sim {a.cmd}: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@ The robot runs against the wall clock in a thread and speaks TWIP/1 on a real
 pseudo-terminal, which the recorder opens like any serial port. Its ground
 truth does not travel over the link: `poll()` writes it to `/sim/truth`
 straight from the model. The robot is left in the trial's `world` for the
-simulated camera (`sim.camera_source`).
+simulated camera (`sim.camera_source`). The numba kernel is compiled (or
+loaded from its cache) here, before the recorder opens the trial file, so the
+trial never contains a compile stall.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from recorder import contract
 from recorder.core import TrialRecorder
 from recorder.mission import NAVIGATION, Mission
 from recorder.plugins import WORLD_ROBOT, TrialContext
-from sim.live import LiveSim, PtyEndpoint
+from sim.live import LiveSim, PtyEndpoint, warm_up_kernel
 from sim.robot import SimRobot, TrialSetup
 
 
@@ -29,6 +31,7 @@ class SimLinkSource:
 
     def __init__(self, ctx: TrialContext) -> None:
         o = ctx.options
+        self.compile_s = warm_up_kernel()  # before any telemetry exists
         setup = TrialSetup(
             scenario=o.scenario,
             controller=o.controller,

@@ -5,6 +5,14 @@ behind a stable symlink); whatever opens it with pyserial talks TWIP/1 to the
 simulated firmware. Bytes leave at the pace of the configured baud rate,
 command bytes are read back and obeyed. Optional fault injection (corrupted
 frames, noise lines) and a log of every frame sent, for tests.
+
+With `arm_on_attach` (`twip-sim serve`) the robot balances idle until a
+recorder opens the link, then a fresh robot runs the scenario from the start
+for that recorder, and the simulator re-arms when it goes away. How it knows:
+on the pty, `poll()` on the master reports `POLLHUP` while no process holds
+the slave open (the simulator closes its own slave fd for this); on TCP, the
+accepted connection (a new one replaces the old and starts the scenario again)
+and its end of file or a failed write.
 """
 
 from __future__ import annotations
@@ -14,25 +22,55 @@ import errno
 import json
 import os
 import queue
+import select
 import threading
 import time
 import tty
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import IO
 
 import numpy as np
 
+from sim import kernel as K
 from sim.robot import SimRobot
 
 
-class PtyEndpoint:
-    """A pty pair: the simulator holds the master, the slave path is the robot's port."""
+def warm_up_kernel() -> float:
+    """Compile the 1 kHz kernel (or load it from numba's cache) now; returns the seconds taken.
 
-    def __init__(self, symlink: str | Path | None = None) -> None:
+    Called before the first telemetry frame can be sent (`twip-sim serve`
+    before it announces its port, `--port sim` before the recorder starts), so
+    no trial contains a compile stall. The argument types are those
+    `SimRobot` calls it with; `n = 0` runs no step.
+    """
+    t0 = time.perf_counter()
+    z = np.zeros(1)
+    K.run(np.zeros(K.N_STATE), np.zeros(K.N_PARAMS), z, z.copy(), np.zeros((1, K.NOISE_COLS)), 0)
+    return time.perf_counter() - t0
+
+
+class PtyEndpoint:
+    """A pty pair: the simulator holds the master, the slave path is the robot's port.
+
+    `hold_slave=False` closes the simulator's own slave fd, so that `attached()`
+    can tell from the master whether any process has the port open (Linux
+    reports `POLLHUP` on the master while none has).
+    """
+
+    generation = 0  # a pty cannot tell one opener from the next
+
+    def __init__(self, symlink: str | Path | None = None, hold_slave: bool = True) -> None:
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
         os.set_blocking(self.master, False)
         self.path = os.ttyname(self._slave)
+        if not hold_slave:
+            os.close(self._slave)
+            self._slave = -1
+        self._poll = select.poll()
+        self._poll.register(self.master, select.POLLIN | select.POLLHUP)
         self.symlink = Path(symlink) if symlink else None
         if self.symlink is not None:
             with contextlib.suppress(FileNotFoundError):
@@ -43,8 +81,19 @@ class PtyEndpoint:
     def port(self) -> str:
         return str(self.symlink) if self.symlink else self.path
 
+    def attached(self) -> bool:
+        """Whether a process (other than the simulator itself) has the slave open."""
+        if self._slave >= 0:
+            return True
+        return not any(ev & select.POLLHUP for _fd, ev in self._poll.poll(0))
+
+    def drop(self, fd: int) -> None:
+        """A failed read or write on the master: nothing to do, `attached()` sees the hang-up."""
+
     def close(self) -> None:
         for fd in (self.master, self._slave):
+            if fd < 0:
+                continue
             with contextlib.suppress(OSError):
                 os.close(fd)
         if self.symlink is not None:
@@ -57,7 +106,8 @@ class TcpEndpoint:
     """The robot's link as a TCP server on 127.0.0.1 (`twip-sim serve --tcp PORT`).
 
     One client at a time (as one Bluetooth host at a time); a new client
-    replaces the old. `master` is the connected socket's fd, or -1.
+    replaces the old. `master` is the connected socket's fd, or -1;
+    `generation` counts the accepted clients.
     """
 
     def __init__(self, port: int, host: str = "127.0.0.1") -> None:
@@ -70,12 +120,13 @@ class TcpEndpoint:
         self._srv.settimeout(0.2)
         self.host, self.tcp_port = self._srv.getsockname()[:2]
         self._conn: socket.socket | None = None
+        self._lock = threading.Lock()
+        self.generation = 0
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._accept, name="twip-sim-tcp", daemon=True)
         self._thread.start()
 
     def _accept(self) -> None:
-
         while not self._closed.is_set():
             try:
                 conn, _ = self._srv.accept()
@@ -84,7 +135,9 @@ class TcpEndpoint:
             except OSError:
                 return
             conn.setblocking(False)
-            old, self._conn = self._conn, conn
+            with self._lock:
+                old, self._conn = self._conn, conn
+                self.generation += 1
             if old is not None:
                 old.close()
 
@@ -92,6 +145,19 @@ class TcpEndpoint:
     def master(self) -> int:
         c = self._conn
         return c.fileno() if c is not None else -1
+
+    def attached(self) -> bool:
+        return self._conn is not None
+
+    def drop(self, fd: int) -> None:
+        """The client at `fd` closed its end (end of file, reset, broken pipe): forget it."""
+        with self._lock:
+            c = self._conn
+            if c is None or c.fileno() != fd:
+                return  # already replaced by a newer client
+            self._conn = None
+        with contextlib.suppress(OSError):
+            c.close()
 
     @property
     def port(self) -> str:
@@ -107,7 +173,18 @@ class TcpEndpoint:
 
 
 class LiveSim:
-    """Runs a `SimRobot` against the wall clock, writing its bytes to a pty."""
+    """Runs a `SimRobot` against the wall clock, writing its bytes to a pty or a socket.
+
+    `arm_on_attach=False` (the in-process `--port sim`): `robot` runs its
+    scenario from `start()`. `arm_on_attach=True` (`twip-sim serve`): an idle
+    copy of the robot (same setup, no operator script) balances with its
+    output discarded until `endpoint.attached()`; then `robot`, or a fresh one
+    built from the same setup, runs the scenario from t = 0, its `millis()`
+    restarting at `t0_ms` with a `BOOT` event (as an Arduino resets when the
+    host opens its serial port). When the recorder goes away the robot is
+    replaced by a new idle one and the next recorder gets the scenario again.
+    `announce` receives one line per attach and detach.
+    """
 
     def __init__(
         self,
@@ -118,7 +195,10 @@ class LiveSim:
         noise_fraction: float = 0.0,
         fault_seed: int = 0,
         truth: queue.Queue[dict[str, float]] | None = None,
+        arm_on_attach: bool = False,
+        announce: Callable[[str], None] | None = None,
     ) -> None:
+        self.setup = robot.setup
         self.robot = robot
         self.endpoint = endpoint
         self.sent_log = sent_log
@@ -134,10 +214,53 @@ class LiveSim:
         self.epoch_ns = time.time_ns()  # wall time of sim t = 0
         self._reboot = threading.Event()
         self.reboots = 0
+        self.arm_on_attach = arm_on_attach
+        self.announce = announce or (lambda _line: None)
+        self.armed = not arm_on_attach  # the robot's output goes to the link
+        self.recordings = 0  # recorders that attached (arm_on_attach)
+        self._generation = -1
+        self._next: SimRobot | None = None
+        if arm_on_attach:
+            self._next, self.robot = robot, self._idle_robot()
+
+    def _idle_robot(self) -> SimRobot:
+        return SimRobot(replace(self.setup, script=False))
 
     def reboot(self) -> None:
         """Power-cycle the simulated robot: millis() and seq restart, BOOT is sent."""
         self._reboot.set()
+
+    def _follow_link(self, start: float) -> float:
+        """Arm on a new recorder, re-arm when it leaves; returns the robot's t = 0 (monotonic)."""
+        attached = self.endpoint.attached()
+        gen = self.endpoint.generation
+        if attached and (not self.armed or gen != self._generation):
+            if self.armed:
+                self.announce(f"recorder replaced at t = {self.robot.t_s:.1f} s")
+            self._generation = gen
+            self.robot = self._next or SimRobot(self.setup)
+            self._next = None
+            self.armed = True
+            self.recordings += 1
+            self.epoch_ns = time.time_ns()
+            what = "starts" if self.setup.script else "starts (no script: the link drives)"
+            self.announce(f"recorder attached, {self.setup.scenario} {what}")
+            return time.monotonic()
+        if not attached and self.armed:
+            # what the recorder sent before it closed (its final S) is still obeyed
+            for _ in range(64):
+                if not self._read_commands():
+                    break
+            self.robot.advance_to(time.monotonic() - start)
+            self.announce(
+                f"recorder detached at t = {self.robot.t_s:.1f} s; "
+                "idle until the next recorder attaches"
+            )
+            self.armed = False
+            self.robot = self._idle_robot()
+            self._next = SimRobot(self.setup)
+            return time.monotonic()
+        return start
 
     # ------------------------------------------------------------------ faults
     def _maybe_corrupt(self, frame: bytes) -> tuple[bytes, bool]:
@@ -178,57 +301,72 @@ class LiveSim:
             except OSError as e:
                 if e.errno in (errno.EIO, errno.EBADF, errno.EPIPE, errno.ECONNRESET):
                     self.bytes_dropped += len(view)
+                    self.endpoint.drop(fd)
                     return
                 raise
             view = view[n:]
 
-    def _read_commands(self) -> None:
+    def _read_commands(self) -> bool:
+        """Obey the command bytes waiting on the link; False when there were none."""
         fd = self.endpoint.master
         if fd < 0:
-            return
+            return False
         try:
             data = os.read(fd, 256)
-        except (BlockingIOError, OSError):
-            return
+        except BlockingIOError:
+            return False
+        except OSError:
+            self.endpoint.drop(fd)
+            return False
+        if not data:  # end of file: the TCP client closed its end
+            self.endpoint.drop(fd)
+            return False
         for b in data:
             c = chr(b)
             if c.isalpha():
                 self.commands.append(c)
                 self.robot.command(c)
+        return True
+
+    def _step(self, elapsed: float) -> None:
+        if self.armed:
+            self._read_commands()
+        self.robot.advance_to(elapsed)
+        for em in self.robot.pop_output(elapsed):
+            if not self.armed:
+                continue  # the idle robot's output reaches nobody
+            frame, bad = self._maybe_corrupt(em.data)
+            if self.noise_fraction > 0 and self._rng.random() < self.noise_fraction:
+                self._write(b"~noise\x07\x01~\r\n")
+            self._log(em.data, bad, em.t_s)
+            self._write(frame)
+        if self.truth is not None and self.armed:
+            for tr in self.robot.pop_truth():
+                self.truth.put(tr)
+        else:
+            self.robot.truth.clear()
 
     def run(self, duration_s: float | None = None) -> None:
-        start = time.monotonic()
+        begin = start = time.monotonic()
         self.epoch_ns = time.time_ns()
         try:
             while not self.stop_event.is_set():
+                if duration_s is not None and time.monotonic() - begin >= duration_s:
+                    break
+                if self.arm_on_attach:
+                    start = self._follow_link(start)
                 if self._reboot.is_set():
                     self._reboot.clear()
-                    from dataclasses import replace
-
-                    self.robot = SimRobot(replace(self.robot.setup, t0_ms=0, script=False))
+                    self.robot = SimRobot(replace(self.setup, t0_ms=0, script=False))
                     self.reboots += 1
                     start = time.monotonic()
                     self.epoch_ns = time.time_ns()
-                elapsed = time.monotonic() - start
-                if duration_s is not None and elapsed >= duration_s:
-                    break
-                self._read_commands()
-                self.robot.advance_to(elapsed)
-                for em in self.robot.pop_output(elapsed):
-                    frame, bad = self._maybe_corrupt(em.data)
-                    if self.noise_fraction > 0 and self._rng.random() < self.noise_fraction:
-                        self._write(b"~noise\x07\x01~\r\n")
-                    self._log(em.data, bad, em.t_s)
-                    self._write(frame)
-                if self.truth is not None:
-                    for tr in self.robot.pop_truth():
-                        self.truth.put(tr)
-                else:
-                    self.robot.truth.clear()
+                self._step(time.monotonic() - start)
                 time.sleep(0.002)
             # bytes already in the robot's receive buffer are still obeyed
             time.sleep(0.05)
-            self._read_commands()
+            if self.armed:
+                self._read_commands()
         except BaseException as e:  # reported by the owner of the thread
             self.error = e
             raise

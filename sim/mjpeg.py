@@ -2,7 +2,9 @@
 
 `GET /stream.mjpg` is a multipart/x-mixed-replace stream, which
 `cv2.VideoCapture("http://127.0.0.1:P/stream.mjpg")` opens; `GET /frame.jpg`
-is one frame.
+is one frame. A camera client only watches: in `twip-sim serve` it shows
+whichever robot the link has (idle, or the recording's) and does not start the
+scenario, which only a recorder opening the link does (docs/simulator.md).
 """
 
 from __future__ import annotations

@@ -375,8 +375,12 @@ def test_closed_loop_navigation_reaches_every_waypoint(tmp_path: Path, env: dict
     t = json.loads(rep.stdout)["trials"][0]
     assert t["success"] is True
     assert t["path_error_mean_cm"] is not None and t["path_error_mean_cm"] < 5.0
-    assert t["pwm_asymmetry_pct"] is not None  # the lift happened
+    assert t["waypoints_reached"] == 2
     tr = load_trial(path)
+    lifted = "payload_lift" in set(tr.events["kind"]) or "LIFT" in set(tr.robot_events["code"])
+    assert lifted  # the lift happened
+    if t["pwm_asymmetry_pct"] is None:  # the robot drove on inside a PWM window: said so
+        assert any("PWM" in w for w in t["warnings"]), t["warnings"]
     reached = tr.df(contract.TRIAL_EVENT.name).query("kind == 'waypoint_reached'")
     assert len(reached) == 2
     assert tr.camera_frames == len(tr.df(contract.MARKERS.name)) == len(tr.df(contract.POSE.name))

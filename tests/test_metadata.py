@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import uuid
+from pathlib import Path
 
 from analysis import load_trial
 from recorder import contract
@@ -54,3 +56,47 @@ def test_a_sample_trial_parses_to_typed_metadata() -> None:
     assert isinstance(meta, TrialMetadata)
     assert meta.trial.scenario == "speed_bump" and meta.trial.payload_g == 20
     assert meta.sim is not None and set(contract.SIM_KEYS) <= set(meta.sim)
+
+
+def test_trial_id_and_campaign_round_trip() -> None:
+    m = TrialMeta(scenario="flat", trial_id="0f8d7e0c-1111-4222-8333-444455556666", campaign="c1")
+    rec = m.to_record()
+    assert rec["trial_id"] == m.trial_id and rec["campaign"] == "c1"
+    assert {"trial_id", "campaign"} <= set(contract.TRIAL_KEYS)
+    back = TrialMeta.from_record(rec)
+    assert back == m and back.extra == {}
+    old = TrialMeta.from_record({"scenario": "flat"})  # a file from before trial_id
+    assert old.trial_id == "" and old.campaign == ""
+
+
+def test_batch_trial_ids_are_uuid5_of_the_spec(tmp_path: Path, small_trial: Path) -> None:
+    from mcap.reader import make_reader
+
+    from sim.batch import matrix_specs, spec_trial_id
+
+    (spec,) = matrix_specs(tmp_path, 1, 7, ["speed_bump"], [20.0], ["lqr"])
+    tid = spec_trial_id(spec)
+    u = uuid.UUID(tid)
+    assert u.version == 5 and tid == spec_trial_id(spec)
+    with small_trial.open("rb") as f:
+        (meta,) = [m.metadata for m in make_reader(f).iter_metadata() if m.name == "trial"]
+    assert meta["trial_id"] == tid and meta["campaign"] == ""
+    specs = matrix_specs(tmp_path, 2, 7, ["speed_bump"], [20.0], ["lqr", "pid"])
+    assert len({spec_trial_id(s) for s in specs}) == 4
+    (other_seed,) = matrix_specs(tmp_path, 1, 8, ["speed_bump"], [20.0], ["lqr"])
+    assert spec_trial_id(other_seed) != tid
+
+
+def test_each_live_recording_gets_a_fresh_uuid4(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    from recorder.session import RecordOptions, record
+
+    ids = []
+    for _ in range(2):
+        res = record(RecordOptions(port="sim", out=tmp_path, duration=0.6, status=False))
+        with res.path.open("rb") as f:
+            (meta,) = [m.metadata for m in make_reader(f).iter_metadata() if m.name == "trial"]
+        assert meta["trial_id"] == res.trial_id and uuid.UUID(res.trial_id).version == 4
+        ids.append(res.trial_id)
+    assert ids[0] != ids[1]

@@ -192,5 +192,48 @@ def test_conditions_and_comparisons_shape() -> None:
         "pid_n",
         "lqr_successes",
         "pid_successes",
+        "cohens_d",
+        "n_per_group_for_80pct_power",
+        "power_reason",
     }
     assert (cmp["lqr_n"], cmp["pid_n"], cmp["pid_successes"]) == (2, 2, 2)
+    assert cond[1]["excluded"] == [{"file": None, "reason": "not a success"}]
+    # d = |2.9 - 1.2| / pooled SD (0.2 and 0.1414): large, so few trials are needed
+    assert cmp["cohens_d"] == pytest.approx(1.7 / math.sqrt((0.08 + 0.02) / 2))
+    assert cmp["n_per_group_for_80pct_power"] == 2 and cmp["power_reason"] is None
+
+
+def test_power_matches_the_textbook_figure() -> None:
+    from analysis.report import power_n
+
+    # d = 0.5: 64 per group for 80 % power at alpha 0.05 (Cohen 1988, table 2.4.1)
+    _, d, why = power_n([0.0, 1.0], [0.5, 1.5])  # d = 0.5 / 0.7071
+    assert d == pytest.approx(0.5 / math.sqrt(0.5)) and why is None
+    assert power_n([0.0, 0.5, 1.0], [0.25, 0.75, 1.25])[0] == 64
+    assert power_n([1.0, 1.0], [2.0, 2.0])[2] == "zero variance in both groups"
+    assert power_n([1.0, 2.0], [1.0, 2.0])[2] == "zero effect: the means are equal"
+    assert power_n([1.0], [2.0, 3.0])[0] is None
+
+
+def test_drive_intervals_and_stop_transient() -> None:
+    cmds = [(0.26, "F"), (0.3, "F"), (1.26, "S"), (2.96, "G"), (3.96, "U"), (7.46, "F")]
+    assert M.drive_intervals(cmds, 12.0) == [(0.26, 1.26), (7.46, 12.0)]
+    t = np.arange(0, 8, 0.04)
+    quiet = np.where(t < 1.3, 5.0 * np.sin(8 * t), 0.1)
+    assert M.rest_problems(t, quiet, 3.96, [(0.26, 1.26)], None, P) == []
+    swing = np.where(t < 2.6, 5.0 * np.sin(8 * t), 0.1)  # still swinging at 1.96 s
+    (why,) = M.rest_problems(t, swing, 3.96, [(0.26, 1.26)], None, P)
+    assert "before window 1.96-3.76 s overlaps the stop transient" in why
+    (why,) = M.rest_problems(t, quiet, 3.96, [(0.26, 1.26), (5.5, 6.0)], None, P)
+    assert "after window 4.96-6.96 s overlaps driving (5.50-6.00 s)" in why
+    (why,) = M.rest_problems(t, quiet, 3.96, [], 5.0, P)
+    assert "load released at 5.00 s" in why
+
+
+def test_metric_profiles() -> None:
+    assert M.profile("speed_bump").disturbance == "obstacle"
+    assert M.profile("seesaw").disturbance == "obstacle"
+    assert M.profile("payload_pickup").disturbance == "lift"
+    assert M.profile("navigation").disturbance == "event"
+    free = M.profile("kicked by hand")
+    assert free.disturbance == "detected" and not free.known

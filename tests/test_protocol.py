@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from recorder.csv_mode import CsvDecoder
@@ -177,3 +179,173 @@ def test_csv_mode_maps_columns_and_keeps_text() -> None:
     assert text == ["Calibrating...", "200,2.0,9", "abc,1,2,3,4"]
     with pytest.raises(ValueError, match="pwm_l"):
         CsvDecoder(("t_ms", "pitch_deg"))
+
+
+# ----------------------------------------------------------------- finite, plausible numbers
+
+
+def raw(body: bytes) -> bytes:
+    return b"$" + body + b"*%02X\r\n" % checksum(body)
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        b"T,10,0,nan,3,4",
+        b"T,10,0,NaN,3,4",
+        b"T,10,0,inf,3,4",
+        b"T,10,0,-inf,3,4",
+        b"T,10,0,-Infinity,3,4",
+        b"T,10,0,1e308,3,4",
+        b"T,10,0,1e999,3,4",  # overflows to inf
+        b"T,10,0,180.01,3,4",  # pitch beyond +-180
+        b"T,10,0,-181,3,4",
+        b"T,10,0,1.0,3,4,5000.5",  # pitch rate beyond +-5000
+        b"T,10,0,1.0,3,4,nan",
+        b"T,10,0,1.0,3,4,-inf",
+        b"T,10,0,1.0,3,4,1.0,2147483648,0",  # encoder beyond 32-bit signed
+        b"T,10,0,1.0,3,4,1.0,0,-2147483649",
+        b"T,10,0,1.0,-256,4",
+    ],
+)
+def test_non_finite_and_implausible_values_are_malformed(body: bytes) -> None:
+    d = Decoder()
+    assert frames(d, raw(body)) == []
+    assert d.stats.malformed == 1 and d.stats.frames_ok == 0, d.stats
+
+
+def test_the_edges_of_each_range_are_accepted() -> None:
+    d = Decoder()
+    out = frames(
+        d,
+        raw(b"T,10,0,180,255,-255,5000,2147483647,-2147483648")
+        + raw(b"T,50,1,-180.0,0,0,-5000.0")
+        + raw(b"T,90,2,1e2,0,0"),
+    )
+    assert [f.pitch_deg for f in out] == [180.0, -180.0, 100.0]
+    assert (out[0].pitch_rate_dps, out[0].enc_left, out[0].enc_right) == (
+        5000.0,
+        2**31 - 1,
+        -(2**31),
+    )
+    assert d.stats.malformed == 0
+
+
+# ----------------------------------------------------------------- duplicates and reordering
+
+
+def tel(t_ms: int, seq: int, pitch: float = 0.0) -> bytes:
+    return encode_telemetry(t_ms, seq, pitch, 0, 0)
+
+
+def test_an_identical_repeated_frame_is_a_dropped_duplicate_not_255_lost() -> None:
+    d = Decoder()
+    out = frames(d, tel(0, 0) + tel(40, 1) + tel(40, 1) + tel(80, 2))
+    assert [f.seq for f in out] == [0, 1, 2]
+    assert (d.stats.duplicate, d.stats.lost_frames, d.stats.reordered) == (1, 0, 0)
+    assert d.stats.frames_ok == 3  # frames passed on
+
+
+def test_a_copy_of_an_older_frame_is_dropped_too() -> None:
+    d = Decoder()
+    out = frames(d, tel(0, 0) + tel(40, 1) + tel(80, 2) + tel(120, 3) + tel(40, 1) + tel(160, 4))
+    assert [f.seq for f in out] == [0, 1, 2, 3, 4]
+    assert (d.stats.duplicate, d.stats.lost_frames, d.stats.reordered, d.stats.reboots) == (
+        1,
+        0,
+        0,
+        0,
+    )
+
+
+def test_a_new_frame_with_a_repeated_seq_is_kept_and_counted() -> None:
+    # e.g. firmware whose seq does not advance: new samples, one number
+    d = Decoder()
+    out = frames(d, tel(0, 7) + tel(40, 7) + tel(80, 7))
+    assert [f.t_ms for f in out] == [0, 40, 80]
+    assert (d.stats.duplicate, d.stats.lost_frames) == (2, 0)
+
+
+def test_a_swapped_pair_is_reordered_not_254_lost() -> None:
+    d = Decoder()
+    out = frames(d, tel(0, 0) + tel(40, 1) + tel(120, 3) + tel(80, 2) + tel(160, 4))
+    assert [f.seq for f in out] == [0, 1, 3, 2, 4]
+    assert [f.late for f in out] == [False, False, False, True, False]
+    assert (d.stats.reordered, d.stats.lost_frames, d.stats.duplicate) == (1, 0, 0)
+    assert d.stats.reboots == 0
+
+
+def test_a_frame_late_by_more_than_the_window_is_not_reordered() -> None:
+    d = Decoder()
+    frames(d, b"".join(tel(40 * s, s) for s in range(12)))
+    frames(d, tel(40 * 2, 2))  # 9 behind: an old copy beyond the window
+    assert d.stats.reordered == 0 and d.stats.duplicate == 0
+    assert d.stats.lost_frames == 246  # counted as a forward gap, as before
+
+
+def test_lost_frames_count_real_forward_gaps_across_the_seq_wrap() -> None:
+    d = Decoder()
+    frames(d, tel(0, 254) + tel(40, 255) + tel(160, 2) + tel(200, 3))
+    assert d.stats.lost_frames == 2 and d.stats.reordered == 0
+
+
+def test_a_duplicated_boot_event_is_one_reboot() -> None:
+    d = Decoder()
+    frames(d, tel(60_000, 50) + encode_event(3, 0, "BOOT") + encode_event(3, 0, "BOOT"))
+    frames(d, tel(43, 1))
+    assert (d.stats.reboots, d.stats.duplicate, d.stats.lost_frames) == (1, 1, 0)
+
+
+# ----------------------------------------------------------------- robot time on the link
+
+
+def test_a_backward_t_ms_glitch_is_not_a_reboot() -> None:
+    d = Decoder()
+    out = frames(d, tel(60_000, 0) + tel(60_040, 1) + tel(17, 2) + tel(60_120, 3) + tel(60_160, 4))
+    assert len(out) == 5  # the bad sample is passed on; the analysis places it
+    assert (d.stats.reboots, d.stats.lost_frames, d.stats.reordered) == (0, 0, 0)
+
+
+def test_a_reboot_without_boot_is_detected_when_the_low_time_persists() -> None:
+    d = Decoder()
+    frames(d, b"".join(tel(60_000 + 40 * i, 100 + i) for i in range(5)))
+    frames(d, tel(5, 0) + tel(45, 1) + tel(85, 2))  # millis and seq restart
+    assert d.stats.reboots == 1
+    assert d.stats.lost_frames == 0  # no gap across the reboot
+    frames(d, tel(165, 4))
+    assert d.stats.lost_frames == 1  # a gap inside the new boot still counts
+
+
+def test_a_reboot_whose_seq_lands_just_behind_is_still_a_reboot() -> None:
+    # the new boot's seq 0..2 is within 8 of the old seq 3, but its time is far behind
+    d = Decoder()
+    frames(d, tel(60_000, 0) + tel(60_040, 1) + tel(60_080, 2) + tel(60_120, 3))
+    frames(d, tel(5, 0) + tel(45, 1) + tel(85, 2))
+    assert d.stats.reboots == 1 and d.stats.reordered == 0 and d.stats.lost_frames == 0
+
+
+def test_csv_rejects_non_finite_and_implausible_values_and_drops_repeats() -> None:
+    d = CsvDecoder(("t_ms", "pitch_deg", "pwm_l", "pwm_r", "pitch_rate_dps"))
+    data = (
+        b"100,nan,1,2,0\n"
+        b"140,1.0,1,2,inf\n"
+        b"180,-Infinity,1,2,0\n"
+        b"220,ovf,1,2,0\n"  # Arduino's Print for a float it cannot show
+        b"260,1e308,1,2,0\n"
+        b"300,1.0,256,2,0\n"
+        b"nan,1.0,1,2,0\n"
+        b"1e30,1.0,1,2,0\n"
+        b"340,1.0,1,2,6000\n"
+        b"380,1.5,1.4,-254.6,12.5\n"
+        b"380,1.5,1.4,-254.6,12.5\n"  # the same line again
+        b"420,1.5,1.4,-254.6,12.5\n"
+        b"not,a,sample\n"
+    )
+    out = d.feed(data)
+    tel_out = [f for f in out if isinstance(f, Telemetry)]
+    assert [(f.t_ms, f.seq, f.pwm_left, f.pwm_right) for f in tel_out] == [
+        (380, 0, 1, -255),
+        (420, 1, 1, -255),
+    ]
+    assert d.stats.malformed == 9 and d.stats.duplicate == 1 and d.stats.text_lines == 1
+    assert all(math.isfinite(f.pitch_deg) for f in tel_out)

@@ -42,6 +42,11 @@ TRIAL_KEYS = {
     "telemetry_rate_hz",
     "lost_frames",
     "warnings",
+    "trial_id",
+    "campaign",
+    "finished",
+    "failure",
+    "waypoints_reached",
 }
 
 
@@ -76,7 +81,16 @@ def test_json_shape_csv_html_and_jobs(tmp_path: Path, env: dict[str, str]) -> No
         assert set(t) == TRIAL_KEYS
         assert isinstance(t["payload_g"], int | float) and isinstance(t["trial_index"], int)
     c = a["conditions"][0]
-    assert set(c) == {"scenario", "payload_g", "controller", "n", "successes", "metrics"}
+    assert set(c) == {
+        "scenario",
+        "payload_g",
+        "controller",
+        "n",
+        "planned",
+        "successes",
+        "excluded",
+        "metrics",
+    }
     assert set(c["metrics"]["recovery_s"]) == {
         "n",
         "mean",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,3 +120,43 @@ def test_static_roll_facts_of_the_model() -> None:
     p = RobotParams()
     assert p.static_payload_limit_g() == pytest.approx(227.8, abs=0.1)
     assert p.far_wheel_load_n(35.0) == pytest.approx(1.70, abs=0.01)
+
+
+@pytest.mark.slow
+def test_the_first_in_process_trial_has_no_compile_stall(tmp_path: Path) -> None:
+    """A fresh process with an empty numba cache: the kernel compiles before the trial starts."""
+    import itertools
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from mcap.reader import make_reader
+
+    from recorder import contract
+
+    root = Path(__file__).resolve().parents[1]
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONUNBUFFERED": "1"}
+    env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
+    out = tmp_path / "trials"
+    args = ["--port", "sim", "--scenario", "flat", "--seed", "3", "--duration", "3"]
+    r = subprocess.run(
+        [sys.executable, "-m", "recorder.cli", *args, "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stderr
+    assert any(cache.rglob("*.nbi")), "numba did not compile into the empty cache"
+    (path,) = out.glob("*.mcap")
+    log: list[int] = []
+    with open(path, "rb") as f:
+        for _s, _ch, m in make_reader(f).iter_messages(topics=[contract.TELEMETRY.name]):
+            assert json.loads(m.data)["t_robot_ms"] >= 0
+            log.append(m.log_time)
+    assert len(log) > 50  # 25 Hz for 3 s
+    gaps = [(b - a) / 1e9 for a, b in itertools.pairwise(log)]
+    assert max(gaps) <= 0.5, f"telemetry gap of {max(gaps):.2f} s: a compile stall"

@@ -212,3 +212,192 @@ def test_new_files_appear_without_a_restart_and_the_cache_is_used(
 def test_openapi_schema(client: TestClient) -> None:
     spec = client.get("/openapi.json").json()
     assert {"/api/trials", "/api/conditions", "/api/trials/{rel}"} <= set(spec["paths"])
+
+
+# ----------------------------------------------------------------------------- security
+
+
+def test_security_headers_on_every_response(client: TestClient, camera_trial: Path) -> None:
+    rel = f"lab_a/{camera_trial.name}"
+    for url in ("/", f"/trial/{rel}", "/api/trials", "/files/nothing.mcap", "/static/trial.js"):
+        r = client.get(url)
+        csp = r.headers["content-security-policy"]
+        script = next(p for p in csp.split(";") if p.strip().startswith("script-src"))
+        assert "'unsafe-inline'" not in script and "frame-ancestors 'none'" in csp, url
+        assert r.headers["x-content-type-options"] == "nosniff"
+        assert r.headers["x-frame-options"] == "DENY"
+        assert r.headers["referrer-policy"] == "no-referrer"
+    page = client.get(f"/trial/{rel}").text
+    assert "<script>" not in page and "<script src='/static/trial.js'" in page
+    js = client.get("/static/trial.js")
+    assert js.status_code == 200 and "frameUrl" in js.text
+    docs = client.get("/docs")
+    assert docs.status_code == 200 and "'sha256-" in docs.headers["content-security-policy"]
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def twip_web(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    e = {k: v for k, v in os.environ.items() if k != "TWIP_WEB_TOKEN"}
+    e.update({"PYTHONPATH": str(ROOT), **(env or {})})
+    return subprocess.Popen(
+        [sys.executable, "-m", "web.cli", *args],
+        env=e,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def wait_up(proc: subprocess.Popen[str], url: str, headers: dict[str, str] | None = None) -> None:
+    import time
+    import urllib.error
+    import urllib.request
+
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1]
+        try:
+            urllib.request.urlopen(urllib.request.Request(url, headers=headers or {}), timeout=30)
+            return
+        except urllib.error.HTTPError:
+            return  # it answers
+        except OSError:
+            time.sleep(0.2)
+    raise AssertionError("twip-web did not start")
+
+
+def get(url: str, headers: dict[str, str] | None = None) -> tuple[int, dict[str, str], bytes]:
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(
+            urllib.request.Request(url, headers=headers or {}), timeout=120
+        ) as r:
+            return r.status, {k.lower(): v for k, v in r.headers.items()}, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, {k.lower(): v for k, v in e.headers.items()}, e.read()
+
+
+@pytest.mark.parametrize(
+    ("args", "env", "says"),
+    [
+        (["--host", "0.0.0.0"], {}, "--host 0.0.0.0 serves every trial to the network"),
+        (["--host", "lab-pc.local"], {}, "--host lab-pc.local"),
+        (["--host", "0.0.0.0", "--token", ""], {}, "--token: must not be empty"),
+        (["--token", "a b"], {}, "--token: must be printable ASCII"),
+        (["--port", "0"], {}, "--port: 0 is not a port number (1..65535)"),
+        (["--port", "65536"], {}, "--port: 65536 is not a port number"),
+        (["--port", "http"], {}, "--port: 'http' is not a port number"),
+        (["--trials", "/nonexistent/trials"], {}, "--trials /nonexistent/trials: no such folder"),
+        (["--trials", str(ROOT / "README.md")], {}, "README.md: not a folder"),
+        (["--host", "0.0.0.0"], {"TWIP_WEB_TOKEN": "x;y"}, "TWIP_WEB_TOKEN: must be printable"),
+    ],
+)
+def test_bad_options_exit_2_with_one_line(
+    trials: Path, args: list[str], env: dict[str, str], says: str
+) -> None:
+    base = ["--trials", str(trials), "--port", str(free_port())]
+    proc = twip_web(*base, *args, env={"TWIP_WEB_TOKEN": "", **env})
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2, err
+    assert len(err.strip().splitlines()) == 1 and says in err and "Traceback" not in err, err
+    assert err.startswith("twip-web: ")
+
+
+@pytest.mark.parametrize(("host", "via"), [("127.0.0.1", "option"), ("0.0.0.0", "env")])
+def test_with_a_token_every_request_needs_it(trials: Path, host: str, via: str) -> None:
+    port = free_port()
+    token = "s3cret-Token_1"
+    args = ["--trials", str(trials), "--host", host, "--port", str(port)]
+    if via == "option":
+        proc = twip_web(*args, "--token", token)
+    else:
+        proc = twip_web(*args, env={"TWIP_WEB_TOKEN": token})
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_up(proc, url + "/openapi.json")
+        for path in ("/", "/api/trials", "/files/broken.mcap", "/static/trial.js", "/docs"):
+            code, headers, body = get(url + path)
+            assert code == 401, path
+            assert (
+                b"Authorization: Bearer" in body and headers["x-content-type-options"] == "nosniff"
+            )
+            code, _, _ = get(url + path, {"Authorization": "Bearer wrong"})
+            assert code == 401, path
+        code, _, body = get(url + "/api/trials", {"Authorization": f"Bearer {token}"})
+        assert code == 200 and b"broken.mcap" in body
+        assert get(url + "/?token=wrong")[0] == 401
+        code, headers, _ = get(url + f"/?token={token}")
+        cookie = headers["set-cookie"]
+        assert code == 200 and cookie.startswith(f"twip_token={token};")
+        assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+        assert get(url + "/conditions", {"Cookie": f"twip_token={token}"})[0] == 200
+        assert get(url + "/conditions", {"Cookie": "twip_token=nope"})[0] == 401
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=30)
+    if host == "0.0.0.0":
+        assert "twip-web: warning: serving" in err and "to the network" in err
+    else:
+        assert "warning" not in err
+    assert token not in err  # never printed
+
+
+def test_loopback_without_a_token_stays_open(trials: Path) -> None:
+    port = free_port()
+    proc = twip_web("--trials", str(trials), "--port", str(port))
+    try:
+        wait_up(proc, f"http://127.0.0.1:{port}/openapi.json")
+        assert get(f"http://127.0.0.1:{port}/api/trials")[0] == 200
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+
+
+# ----------------------------------------------------------------------------- single flight
+
+
+def _server_cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def first_load_cpu(folder: Path, concurrent: int) -> float:
+    """CPU seconds the server spends answering `concurrent` simultaneous first /api/trials."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    port = free_port()
+    proc = twip_web("--trials", str(folder), "--port", str(port))
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_up(proc, url + "/openapi.json")
+        before = _server_cpu_s(proc.pid)
+        with ThreadPoolExecutor(concurrent) as pool:
+            codes = list(pool.map(lambda _: get(url + "/api/trials")[0], range(concurrent)))
+        assert codes == [200] * concurrent
+        return _server_cpu_s(proc.pid) - before
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+
+
+@pytest.mark.slow
+def test_twenty_concurrent_first_loads_cost_about_one(tmp_path: Path) -> None:
+    cpu = {}
+    for n in (1, 20):
+        d = tmp_path / f"fresh{n}"
+        d.mkdir()
+        for i, p in enumerate(sorted(SAMPLES.glob("2026*.mcap")) * 3):
+            shutil.copy(p, d / f"{i:02d}_{p.name}")
+        cpu[n] = first_load_cpu(d, n)
+    ratio = cpu[20] / cpu[1]
+    print(f"first-load CPU: 1 request {cpu[1]:.2f} s, 20 concurrent {cpu[20]:.2f} s: {ratio:.2f}x")
+    assert ratio < 3.0, cpu  # one analysis per file (it was 29x)

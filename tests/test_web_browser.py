@@ -1,4 +1,9 @@
-"""The real dashboard: `twip-web` under uvicorn, driven in headless Chromium by Playwright."""
+"""The real dashboard: `twip-web` under uvicorn, driven in headless Chromium by Playwright.
+
+The server runs with a token, so the browser gets in by the cookie set from
+`?token=`, and every page runs under the Content-Security-Policy: a violation
+(an inline script, say) would show in the console and fail the test.
+"""
 
 from __future__ import annotations
 
@@ -20,6 +25,7 @@ pytestmark = [
         CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
     ),
 ]
+TOKEN = "browser-test-token"
 ARGS = [
     "--no-sandbox",
     "--disable-gpu",
@@ -49,16 +55,28 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     import sys
 
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    record_cmd = [sys.executable, "-m", "recorder.cli", "--port", "sim", "--camera", "sim"]
+    auth_args = ["--token", TOKEN]
+    cam = subprocess.run(  # a short recording with camera frames, for the slider
+        [*record_cmd, "--duration", "2", "--out", str(d / "cam"), "--seed", "2"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert cam.returncode == 0, cam.stderr
     proc = subprocess.Popen(
-        [sys.executable, "-m", "web.cli", "--trials", str(d), "--port", str(port)],
+        [sys.executable, "-m", "web.cli", "--trials", str(d), "--port", str(port), *auth_args],
         env=env,
         stderr=subprocess.DEVNULL,
     )
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 30
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:
-            urllib.request.urlopen(url + "/api/trials", timeout=20).read()
+            req = urllib.request.Request(url + "/api/trials", headers=auth)
+            urllib.request.urlopen(req, timeout=60).read()
             break
         except OSError:
             time.sleep(0.2)
@@ -76,7 +94,11 @@ def test_pages_render_and_filtering_works(server: str) -> None:
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         page = browser.new_page()
-        page.goto(server + "/")
+        console: list[str] = []
+        page.on("console", lambda m: console.append(m.text))
+        refused = page.goto(server + "/")
+        assert refused is not None and refused.status == 401  # no token, no cookie
+        page.goto(server + f"/?token={TOKEN}")  # sets the cookie
         rows = page.locator("table#trials tr")
         total = rows.count() - 1
         assert total >= 10
@@ -98,4 +120,17 @@ def test_pages_render_and_filtering_works(server: str) -> None:
         page.goto(server + "/conditions")
         assert "LQR vs PID" in page.content()
         assert page.locator("table").first.locator("tr").count() > 3
+        # the camera slider: its script is a file the CSP allows
+        page.goto(server + "/?scenario=flat")
+        page.click("table#trials a[href*='cam/']")
+        page.wait_for_selector("#frame-t")
+        page.fill("#frame-t", "1.5")
+        # (no wait_for_function: its string predicate is an eval, which the CSP refuses)
+        with page.expect_response(lambda r: r.url.endswith("/frame?t=1.5")) as frame:
+            page.dispatch_event("#frame-t", "change")
+        assert frame.value.status == 200
+        assert frame.value.headers["content-type"] == "image/jpeg"
+        assert page.inner_text("#frame-label") == "1.5 s"
         browser.close()
+    csp = [m for m in console if "Content Security Policy" in m]
+    assert not csp, csp

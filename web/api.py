@@ -5,10 +5,10 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import Response, StreamingResponse
 
-from analysis.loader import TrialLoadError
 from web import trialfiles, views
+from web.cache import one_line
 from web.deps import Cache, Filters, trial_file
 
 router = APIRouter()
@@ -34,7 +34,7 @@ def api_frame(
 ) -> Response:
     jpeg = trialfiles.nearest_frame(trial_file(cache, rel), t)
     if jpeg is None:
-        raise HTTPException(404, "no camera frames in this trial")
+        raise HTTPException(404, f"{rel}: no camera frame near t={t}")
     return Response(jpeg, media_type="image/jpeg")
 
 
@@ -43,12 +43,13 @@ def api_csv(rel: str, cache: Cache) -> Response:
     p = trial_file(cache, rel)
     try:
         text, name = trialfiles.telemetry_csv(p, rel)
-    except TrialLoadError as e:
-        raise HTTPException(422, str(e)) from e
+    except Exception as e:  # a file that cannot be read: 422 with its reason
+        trialfiles.log_unexpected(e, p)
+        raise HTTPException(422, f"{rel}: {one_line(e)}") from e
     return Response(
         text,
         media_type="text/csv",
-        headers={"Content-Disposition": f'attachment; filename="{name}"'},
+        headers={"Content-Disposition": trialfiles.attachment(name)},
     )
 
 
@@ -57,7 +58,23 @@ def api_trial(rel: str, cache: Cache) -> dict[str, Any]:
     return trialfiles.detail(trial_file(cache, rel), rel, cache)[0]
 
 
-@router.get("/files/{rel:path}", summary="Download a trial file")
-def download(rel: str, cache: Cache) -> FileResponse:
+@router.get(
+    "/files/{rel:path}",
+    summary="Download a trial file",
+    responses={200: {"content": {"application/octet-stream": {}}}},
+    response_class=StreamingResponse,
+)
+def download(rel: str, cache: Cache) -> StreamingResponse:
     p = trial_file(cache, rel)
-    return FileResponse(p, media_type="application/octet-stream", filename=p.name)
+    try:  # opened here: a file deleted since it was listed is a 404, not a failed send
+        fd, size = trialfiles.open_trial(p)
+    except OSError as e:
+        raise HTTPException(404, f"{rel}: no such trial file") from e
+    return StreamingResponse(
+        trialfiles.stream_fd(fd),
+        media_type="application/octet-stream",
+        headers={
+            "Content-Disposition": trialfiles.attachment(p.name),
+            "Content-Length": str(size),
+        },
+    )

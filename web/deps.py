@@ -29,5 +29,6 @@ def trial_file(cache: TrialCache, rel: str) -> Path:
     """
     p = inside(cache.root, rel)
     if p is None:
-        raise HTTPException(404, "no such trial file")
+        shown = rel if len(rel) <= 200 else rel[:200] + "…"
+        raise HTTPException(404, f"{shown}: no such trial file in the trials folder")
     return p

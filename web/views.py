@@ -7,6 +7,8 @@ stay raw: the templates format and escape them.
 
 from __future__ import annotations
 
+import logging
+import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
@@ -16,7 +18,9 @@ from analysis.loader import Trial
 from analysis.metrics import MetricParams
 from analysis.report import METRIC_FIELDS, build_report
 from recorder import contract
-from web.cache import Row
+from web.cache import Row, finite, one_line
+
+log = logging.getLogger("twip.web")
 
 
 def value(r: Row, k: str) -> Any:
@@ -24,14 +28,38 @@ def value(r: Row, k: str) -> Any:
     return r.entry.get(k) if r.entry else None
 
 
+def number(v: Any) -> float | None:
+    """`v` as a finite float, or None (a file may hold any type where a number belongs)."""
+    if isinstance(v, bool) or v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _text(r: Row, k: str) -> str:
+    v = value(r, k)
+    return "" if v is None else str(v)
+
+
+def _num(k: str, missing: float) -> Callable[[Row], float]:
+    def key(r: Row) -> float:
+        n = number(value(r, k))
+        return missing if n is None else n
+
+    return key
+
+
 SORTABLE: dict[str, Callable[[Row], Any]] = {
     "file": lambda r: r.rel,
-    "scenario": lambda r: value(r, "scenario") or "",
-    "payload_g": lambda r: value(r, "payload_g") or 0,
-    "controller": lambda r: value(r, "controller") or "",
-    "success": lambda r: bool(value(r, "success")),
-    "peak": lambda r: value(r, "peak_pitch_deg") or -1,
-    "recovery": lambda r: value(r, "recovery_s") or 1e9,
+    "scenario": lambda r: _text(r, "scenario"),
+    "payload_g": _num("payload_g", 0.0),
+    "controller": lambda r: _text(r, "controller"),
+    "success": lambda r: value(r, "success") is True,
+    "peak": _num("peak_pitch_deg", -1.0),
+    "recovery": _num("recovery_s", 1e9),
     "status": lambda r: r.status,
 }
 
@@ -90,8 +118,7 @@ class TrialQuery:
 
 
 def _payload_is(r: Row, pg: float) -> bool:
-    v = value(r, "payload_g")
-    return v is not None and float(v) == pg
+    return number(value(r, "payload_g")) == pg
 
 
 def filter_rows(rows: list[Row], q: TrialQuery) -> list[Row]:
@@ -101,7 +128,7 @@ def filter_rows(rows: list[Row], q: TrialQuery) -> list[Row]:
     if q.payload_g:
         try:
             pg = float(q.payload_g)
-        except ValueError:
+        except (ValueError, OverflowError):
             return []
         out = [r for r in out if _payload_is(r, pg)]
     if q.controller:
@@ -124,8 +151,26 @@ def select_rows(rows: list[Row], q: TrialQuery) -> list[Row]:
     return sort_rows(filter_rows(rows, q), q.sort, q.order)
 
 
+def duplicate_note(r: Row) -> str | None:
+    """The short note of a trial recorded in several files: which one counts."""
+    if not r.duplicates:
+        return None
+    return f"one trial in {len(r.duplicates) + 1} files: used {r.rel}; duplicates: " + ", ".join(
+        r.duplicates
+    )
+
+
 def row_json(r: Row) -> dict[str, Any]:
-    return {"file": r.rel, "status": r.status, "error": r.error, "size": r.size, "trial": r.entry}
+    return {
+        "file": r.rel,
+        "status": r.status,
+        "error": r.error,
+        "size": r.size,
+        "trial_id": r.trial_id,
+        "duplicates": list(r.duplicates),
+        "note": duplicate_note(r),
+        "trial": r.entry,
+    }
 
 
 def trials_json(rows: list[Row]) -> dict[str, Any]:
@@ -136,7 +181,20 @@ def conditions_report(rows: list[Row], params: MetricParams) -> dict[str, Any]:
     """The report (docs/report.md) over every analysed file; the others as errors."""
     entries = [r.entry for r in rows if r.entry is not None]
     errors = [{"file": r.rel, "error": r.error} for r in rows if r.error]
-    return build_report(entries, errors, params)
+    try:
+        return finite(build_report(entries, errors, params))
+    except Exception:  # find the entries the statistics cannot take
+        log.exception("twip-web: the conditions report failed; retrying file by file")
+    kept = []
+    for r in rows:
+        if r.entry is None:
+            continue
+        try:
+            build_report([r.entry], [], params)
+            kept.append(r.entry)
+        except Exception as e:  # that file is reported as an error instead
+            errors.append({"file": r.rel, "error": one_line(e)})
+    return finite(build_report(kept, errors, params))
 
 
 def trial_url(rel: str) -> str:
@@ -191,6 +249,7 @@ def table_row(r: Row) -> dict[str, Any]:
         "link": trial_url(r.rel),
         "status": r.status,
         "error": r.error,
+        "note": duplicate_note(r),
         "entry": {k: e.get(k) for k in ROW_FIELDS} if e is not None else None,
     }
 
@@ -213,20 +272,31 @@ def find_row(rows: list[Row], rel: str) -> Row | None:
     return next((r for r in rows if r.rel == rel), None)
 
 
-def detail_head(rel: str, row: Row | None) -> dict[str, Any]:
-    """What the cache knows of a file; a file it does not list is broken."""
-    return {
+def detail_head(rel: str, row: Row | None, used: Row | None = None) -> dict[str, Any]:
+    """What the cache knows of a file; a file it does not list is broken.
+
+    `used` is the row that counts for this file's trial (`web.cache.collapse`):
+    the file itself, or the copy that won over it.
+    """
+    out: dict[str, Any] = {
         "file": rel,
         "status": row.status if row else "broken",
         "error": row.error if row else None,
         "trial": row.entry if row else None,
+        "trial_id": row.trial_id if row else None,
     }
+    if used is not None and used.rel != rel:
+        out["duplicate_of"] = used.rel
+        out["note"] = f"a duplicate of {used.rel}, which is the file counted for this trial"
+    elif used is not None:
+        out["note"] = duplicate_note(used)
+    return out
 
 
 def _event(r: Any, source: str, kind_col: str) -> dict[str, Any]:
     status = r.get("status")
     return {
-        "t_s": float(r["t_s"]) if "t_s" in r else None,
+        "t_s": number(r.get("t_s")),
         "source": source,
         "kind": str(r.get(kind_col, "")),
         "text": str(r.get("text", "") or ""),
@@ -253,21 +323,22 @@ def link_health(trial: Trial) -> dict[str, Any] | None:
     if ls.empty:
         return None
     last = ls.iloc[-1]
-    return {
-        k: (bool(last[k]) if k == "connected" else int(last[k]))
-        for k in (*contract.LINK_STATS_FIELDS, "connected", "reconnects")
-        if k in ls.columns
-    }
+    out: dict[str, Any] = {}
+    for k in (*contract.LINK_STATS_FIELDS, "connected", "reconnects"):
+        if k in ls.columns:
+            n = number(last[k])
+            out[k] = bool(last[k]) if k == "connected" else None if n is None else int(n)
+    return out
 
 
-def clock_estimate(trial: Trial) -> dict[str, float] | None:
+def clock_estimate(trial: Trial) -> dict[str, float | None] | None:
     """The clock synchroniser's last estimate."""
     cs = trial.df(contract.CLOCK_SYNC.name)
     if cs.empty:
         return None
     last = cs.iloc[-1]
     return {
-        k: float(last[k]) for k in ("drift_ppm", "residual_ms", "robot_reboots") if k in cs.columns
+        k: number(last[k]) for k in ("drift_ppm", "residual_ms", "robot_reboots") if k in cs.columns
     }
 
 
@@ -277,7 +348,7 @@ def trial_facts(trial: Trial) -> dict[str, Any]:
     out: dict[str, Any] = {
         "metadata": trial.metadata,
         "camera_frames": trial.camera_frames,
-        "duration_s": float(tel["t_s"].iloc[-1]) if not tel.empty else None,
+        "duration_s": number(tel["t_s"].iloc[-1]) if not tel.empty else None,
         "events": trial_events(trial),
     }
     link, clock = link_health(trial), clock_estimate(trial)
@@ -316,4 +387,6 @@ def trial_page(rel: str, d: dict[str, Any], plots: Mapping[str, str]) -> dict[st
         "camera": {"frames": frames, "duration_s": d.get("duration_s") or 0.0} if frames else None,
         "link": {**link, **d.get("clock", {})} if link else None,
         "events": d.get("events") or [],
+        "note": d.get("note"),
+        "plot_errors": sorted((d.get("plot_errors") or {}).items()),
     }

@@ -12,9 +12,7 @@ bench_reliability.py (`BENCH_TRIALS=10`).
 from __future__ import annotations
 
 import json
-import resource
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -23,20 +21,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.hostile import make_hostile  # noqa: E402
+from tests.hostile import make_hostile, report_measured  # noqa: E402
 
 SAMPLES = ROOT / "sample_logs"
 
 
 def _report(folder: Path) -> tuple[float, float, dict[str, list[object]]]:
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
-    r = subprocess.run(
-        [sys.executable, "-m", "analysis.cli", str(folder), "--json", "-"],
-        capture_output=True, text=True, cwd=ROOT, timeout=1800,
-    )  # fmt: skip
+    r, rss = report_measured([str(folder), "--json", "-"], folder.parent / "rss.txt", 1800)
     wall = time.perf_counter() - t0
-    rss = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
     if "Traceback" in r.stderr:
         raise SystemExit(f"twip-report crashed:\n{r.stderr[-3000:]}")
     return wall, rss, json.loads(r.stdout)

@@ -71,6 +71,7 @@ class TrialWriter:
     ) -> None:
         self.path = Path(path)
         self._own = stream is None
+        self._final_size: int | None = None
         try:
             self._stream: IO[bytes] = stream if stream is not None else open(self.path, "xb")
         except OSError as e:
@@ -213,6 +214,9 @@ class TrialWriter:
             raise WriteError(f"{self.path} was removed or replaced while recording")
 
     def size_bytes(self) -> int:
+        """Bytes written so far; after `close()`, the finished file's size."""
+        if self._final_size is not None:
+            return self._final_size
         try:
             return self._stream.tell()
         except (OSError, ValueError):
@@ -227,6 +231,8 @@ class TrialWriter:
             try:
                 self._guard(self._writer.finish)
                 self._guard(self._stream.flush)
+                with contextlib.suppress(OSError, ValueError):
+                    self._final_size = self._stream.tell()
                 if self._own:
                     self._guard(lambda: os.fsync(self._stream.fileno()))
             finally:

@@ -12,6 +12,8 @@ from __future__ import annotations
 import os
 import random
 import struct
+import subprocess
+import sys
 from pathlib import Path
 
 import zstandard
@@ -209,3 +211,32 @@ def make_hostile(folder: Path, good: Path, seed: int = 1) -> dict[str, str]:
     os.symlink(folder / "self.mcap", folder / "self.mcap")
     made["self.mcap"] = "a symlink to itself"
     return made
+
+
+# runs twip-report's main() and writes its own peak RSS (and its workers') to a file
+_MEASURED = (
+    "import resource, sys\n"
+    "from analysis.cli import main\n"
+    "try:\n"
+    "    rc = main(sys.argv[2:])\n"
+    "finally:\n"
+    "    peak = max(resource.getrusage(w).ru_maxrss\n"
+    "               for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))\n"
+    "    open(sys.argv[1], 'w').write(str(peak))\n"
+    "sys.exit(rc)\n"
+)
+
+
+def report_measured(
+    args: list[str], rss_file: Path, timeout: float, env: dict[str, str] | None = None
+) -> tuple[subprocess.CompletedProcess[str], float]:
+    """twip-report in a child of its own; its result and its peak RSS in MB."""
+    r = subprocess.run(
+        [sys.executable, "-c", _MEASURED, str(rss_file), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    return r, int(rss_file.read_text()) / 1024

@@ -310,4 +310,6 @@ def test_the_floors_install_and_run(tmp_path: Path) -> None:
         assert trial["peak_pitch_deg"] is not None, trial
 
         # a few fast unit test files, with this checkout's conftest
-        _run([vpy, "-m", "pytest", "-q", "-p", "no:cacheprovider", *UNIT_TESTS], env)
+        # the floor venv has pytest alone: no xdist, so not the suite's -n
+        opts = ["-o", "addopts=-ra --strict-markers"]
+        _run([vpy, "-m", "pytest", "-q", "-p", "no:cacheprovider", *opts, *UNIT_TESTS], env)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import shutil
 import socket
 import subprocess
@@ -24,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from .conftest import ROOT, SAMPLES, cli
-from .hostile import make_hostile
+from .hostile import make_hostile, report_measured
 
 pytestmark = pytest.mark.slow
 # good trials with a disturbance (so each has a peak to report)
@@ -46,22 +45,12 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 
 
-def _run_measured(
-    args: list[str], timeout: float
-) -> tuple[subprocess.CompletedProcess[str], float]:
-    """Run a child; return it and its max RSS in MB (this test's only child at the time)."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    r = subprocess.run(args, capture_output=True, text=True, timeout=timeout, env=_env(), cwd=ROOT)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return r, max(before, after) / 1024
-
-
 def test_report_keeps_every_good_trial_and_names_every_bad_file(
     folder: tuple[Path, dict[str, str]],
 ) -> None:
     d, made = folder
     t0 = time.monotonic()
-    r, rss_mb = _run_measured([*cli("twip-report"), str(d), "--json", "-"], timeout=300)
+    r, rss_mb = report_measured([str(d), "--json", "-"], d.parent / "rss.txt", 300, _env())
     elapsed = time.monotonic() - t0
     assert "Traceback" not in r.stderr, r.stderr[-3000:]
     assert r.returncode == 1, r.stderr[-2000:]  # some files failed, the rest reported

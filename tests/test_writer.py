@@ -170,3 +170,13 @@ def test_write_bytes_keeps_a_given_sequence(tmp_path: Path) -> None:
     with open(p, "rb") as f:
         seqs = [m.sequence for _s, _c, m in make_reader(f).iter_messages()]
     assert seqs == [7, 7, 123456, 0xFFFFFFFF, 4]
+
+
+def test_size_is_known_after_close(tmp_path: Path) -> None:
+    """The recorder's last status line, printed after the file is finished, shows its size."""
+    from recorder.writer import TrialWriter
+
+    w = TrialWriter(tmp_path / "s.mcap")
+    w.metadata("trial", {"scenario": "flat"})
+    w.close()
+    assert w.size_bytes() == (tmp_path / "s.mcap").stat().st_size > 0

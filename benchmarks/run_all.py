@@ -10,6 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_ccu
 import bench_decoder
+import bench_hostile
 import bench_memory
 import bench_recorder_cpu
 import bench_report
@@ -24,6 +25,7 @@ if __name__ == "__main__":
         bench_recorder_cpu,
         bench_web,
         bench_memory,
+        bench_hostile,
     ):
         mod.main()
     bench_ccu.per_frame()

@@ -5,8 +5,8 @@ each with the simulated robot's seed derived from the campaign seed and the
 trial number. The first Ctrl-C stops the campaign after the running trial;
 a second one ends that trial too (it is then redone on resume).
 
-With a robot the operator is asked before every trial (`recorder.campaign.
-prompt_text`, `decide`): Enter starts it, `r` redoes the last trial, `s`
+With a robot the operator is asked before every trial (`recorder.campaign_prompt`:
+`prompt_text`, `decide`): Enter starts it, `r` redoes the last trial, `s`
 skips, `q` stops. A trial ends by its duration, by Enter or by Ctrl-C (the
 trial, not the campaign; SIGTERM ends both). Keys are read as lines from stdin.
 """

@@ -337,7 +337,12 @@ class _LiveTrial:
                     rec.feed(data, time.time_ns())
             except WriteError:
                 raise
-            except Exception:  # the link or the decoding failed: the file ends here
+            except LinkLost:
+                break
+            except Exception as e:  # decoding failed: said in the file, which ends here
+                rec.trial_event(
+                    "note", f"final read abandoned: {type(e).__name__}: {e}", time.time_ns()
+                )
                 break
         status = "fell" if rec.state.tipped and self.status == "ok" else self.status
         rec.finish(time.time_ns(), status, self.reason)

@@ -124,6 +124,8 @@ def test_pages_render_and_filtering_works(server: str) -> None:
         page.goto(server + "/?scenario=flat")
         page.click("table#trials a[href*='cam/']")
         page.wait_for_selector("#frame-t")
+        # the slider's script is deferred: it listens only once the document has loaded
+        page.wait_for_load_state("load")
         page.fill("#frame-t", "1.5")
         # (no wait_for_function: its string predicate is an eval, which the CSP refuses)
         with page.expect_response(lambda r: r.url.endswith("/frame?t=1.5")) as frame:

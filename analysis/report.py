@@ -17,7 +17,7 @@ import numpy as np
 from scipy import stats
 
 from analysis import metrics as M
-from analysis.trial_metrics import METRIC_FIELDS, TrialResult, analyse
+from analysis.trial_metrics import METRIC_FIELDS, PITCH_FIELDS, TrialResult, analyse
 from recorder.metadata import number
 
 __all__ = [
@@ -31,16 +31,6 @@ __all__ = [
     "welch_p",
 ]
 
-
-# The fields left out of a condition's statistics for tipped or failed trials.
-PITCH_FIELDS = (
-    "onset_s",
-    "peak_pitch_deg",
-    "peak_pitch_signed_deg",
-    "peak_time_s",
-    "recovery_s",
-    "recovery_from_peak_s",
-)
 
 # ----------------------------------------------------------------------------- statistics
 

@@ -22,14 +22,17 @@ from recorder import contract
 from recorder.errors import TrialLoadError
 from recorder.metadata import TrialMeta
 
-# The trial fields that carry a number and get statistics per condition.
-METRIC_FIELDS = (
+# The disturbance response: left out of a condition's statistics for tipped or failed trials.
+PITCH_FIELDS: tuple[str, ...] = (
     "onset_s",
     "peak_pitch_deg",
     "peak_pitch_signed_deg",
     "peak_time_s",
-    "recovery_s",
-    "recovery_from_peak_s",
+)
+PITCH_FIELDS += ("recovery_s", "recovery_from_peak_s")
+# The trial fields that carry a number and get statistics per condition.
+METRIC_FIELDS = (
+    *PITCH_FIELDS,
     "pwm_loaded_increase_pct",
     "pwm_asymmetry_pct",
     "path_error_mean_cm",
@@ -39,7 +42,6 @@ METRIC_FIELDS = (
     "telemetry_rate_hz",
     "lost_frames",
 )
-
 
 # The trial fields before the metrics: outcome and why.
 ROW_FLAGS = ("success", "tip_over", "recovered", "finished", "failure")

@@ -14,7 +14,7 @@ the ratio about 1 (it was 29 before).
 from __future__ import annotations
 
 import os
-import shutil
+import re
 import socket
 import statistics
 import subprocess
@@ -22,6 +22,7 @@ import sys
 import tempfile
 import time
 import urllib.request
+import uuid
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,25 +48,40 @@ def server_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def trial_folder(d: Path, n: int) -> None:
+    """`n` distinct trials: copies of the samples, each given a trial_id of its own
+    (the samples' ids are replaced by ids of the same length, so no offset moves);
+    plain copies would be one trial each, counted once by the dashboard."""
+    samples = sorted((ROOT / "sample_logs").glob("2026*.mcap"))
+    for i in range(n):
+        src = samples[i % len(samples)]
+        data = src.read_bytes()
+        old = re.search(rb"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}", data)
+        assert old is not None, f"{src}: no trial_id"
+        new = str(uuid.uuid5(uuid.NAMESPACE_URL, f"bench-web/{i}")).encode()
+        (d / f"{i:04d}_{src.name}").write_bytes(data.replace(old.group(), new))
+
+
+def start_server(d: Path) -> tuple[subprocess.Popen[bytes], str]:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "web.cli", "--trials", str(d), "--port", str(port)],
+        stderr=subprocess.DEVNULL,
+        cwd=ROOT,
+    )
+    return proc, f"http://127.0.0.1:{port}"
+
+
 def first_load_cpu(files: int, concurrent: int) -> float:
     """Server CPU seconds for `concurrent` simultaneous first /api/trials on a fresh folder."""
     from concurrent.futures import ThreadPoolExecutor
 
-    samples = sorted((ROOT / "sample_logs").glob("2026*.mcap"))
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        for i in range(files):
-            src = samples[i % len(samples)]
-            shutil.copy(src, d / f"{i:04d}_{src.name}")
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "web.cli", "--trials", str(d), "--port", str(port)],
-            stderr=subprocess.DEVNULL,
-            cwd=ROOT,
-        )
-        url = f"http://127.0.0.1:{port}"
+        trial_folder(d, files)
+        proc, url = start_server(d)
         try:
             wait_until_up(proc, url)
             before = server_cpu_s(proc.pid)
@@ -93,21 +109,10 @@ def single_flight(files: int = 100) -> dict[str, float]:
 
 
 def main() -> dict[str, float]:
-    samples = sorted((ROOT / "sample_logs").glob("2026*.mcap"))
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        for i in range(N):
-            src = samples[i % len(samples)]
-            shutil.copy(src, d / f"{i:04d}_{src.name}")
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "web.cli", "--trials", str(d), "--port", str(port)],
-            stderr=subprocess.DEVNULL,
-            cwd=ROOT,
-        )
-        url = f"http://127.0.0.1:{port}"
+        trial_folder(d, N)
+        proc, url = start_server(d)
         try:
             wait_until_up(proc, url)
             t0 = time.perf_counter()

@@ -23,13 +23,8 @@ from recorder.errors import TrialLoadError
 from recorder.metadata import TrialMeta
 
 # The disturbance response: left out of a condition's statistics for tipped or failed trials.
-PITCH_FIELDS: tuple[str, ...] = (
-    "onset_s",
-    "peak_pitch_deg",
-    "peak_pitch_signed_deg",
-    "peak_time_s",
-)
-PITCH_FIELDS += ("recovery_s", "recovery_from_peak_s")
+PITCH_FIELDS: tuple[str, ...] = ("onset_s", "peak_pitch_deg", "peak_pitch_signed_deg")
+PITCH_FIELDS += ("peak_time_s", "recovery_s", "recovery_from_peak_s")
 # The trial fields that carry a number and get statistics per condition.
 METRIC_FIELDS = (
     *PITCH_FIELDS,
@@ -109,8 +104,15 @@ class _Work:
 
 
 def _times(trial: Trial, topic: str, col: str, value: str) -> list[float]:
-    df = trial.df(topic)
-    return [] if col not in df.columns else [float(t) for t in df.loc[df[col] == value, "t_s"]]
+    v = trial.column(topic, col)
+    return [] if v is None else [float(x) for x in _need(trial, topic, "t_s")[v == value]]
+
+
+def _need(trial: Trial, topic: str, col: str, dtype: Any = float) -> np.ndarray:
+    """A column that must be there (a KeyError naming it, as the DataFrame would raise)."""
+    if (v := trial.column(topic, col, dtype)) is None:
+        raise KeyError(col)
+    return v
 
 
 def _events(trial: Trial, kind: str) -> list[float]:
@@ -122,9 +124,12 @@ def _robot_events(trial: Trial, code: str) -> list[float]:
 
 
 def _end_status(trial: Trial) -> str | None:
-    df = trial.df(contract.TRIAL_EVENT.name)
-    end = df.loc[df["kind"] == "end"] if "kind" in df.columns else df.iloc[:0]
-    v = end["status"].iloc[-1] if not end.empty and "status" in end.columns else None
+    kind = trial.column(contract.TRIAL_EVENT.name, "kind")
+    status = trial.column(contract.TRIAL_EVENT.name, "status")
+    if kind is None or status is None:
+        return None
+    ends = np.flatnonzero(kind == "end")
+    v = status[ends[-1]] if len(ends) else None
     return v if isinstance(v, str) else None
 
 
@@ -162,19 +167,19 @@ def analyse(trial: Trial, params: M.MetricParams | None = None) -> TrialResult:
 def _measure(out: _Work, trial: Trial, p: M.MetricParams) -> None:
     entry = out.entry
     warnings = entry["warnings"]
-    tel = trial.telemetry
-    if tel.empty:
+    tel = contract.TELEMETRY.name
+    t = trial.column(tel, "t_s", float)
+    if t is None or not len(t):
         raise TrialLoadError("no telemetry in the file", trial.path)
-    t = tel["t_s"].to_numpy(dtype=float)
-    th = tel["pitch_deg"].to_numpy(dtype=float)
+    th = _need(trial, tel, "pitch_deg")
     rate = M.telemetry_rate_hz(t)
     entry["telemetry_rate_hz"] = rate
     # lost frames: the recorder's own count (it saw every seq), else seq gaps here
-    ls = trial.df(contract.LINK_STATS.name)
-    if not ls.empty and "lost_frames" in ls.columns:
-        entry["lost_frames"] = int(ls["lost_frames"].iloc[-1])
+    ls = trial.column(contract.LINK_STATS.name, "lost_frames")
+    if ls is not None and len(ls):
+        entry["lost_frames"] = int(ls[-1])
     else:
-        seq = tel["seq"].to_numpy(dtype=np.int64)
+        seq = _need(trial, tel, "seq", np.int64)
         entry["lost_frames"] = int(((np.diff(seq) - 1) % 256).sum()) if len(seq) > 1 else 0
     if entry["lost_frames"]:
         warnings.append(f"{entry['lost_frames']} telemetry/robot frames lost on the link")
@@ -190,7 +195,7 @@ def _measure(out: _Work, trial: Trial, p: M.MetricParams) -> None:
     _outcome(out, t, th, trial, p)
     # disturbance response: where the scenario's profile says there is one
     _disturbance(out, t, th, trial, p)
-    _pwm(out, tel, t, trial, p)
+    _pwm(out, th, t, trial, p)
     _path(out, trial)
 
 
@@ -276,9 +281,10 @@ def _onset(
 def _drives(trial: Trial, t_end: float) -> list[tuple[float, float]]:
     """The drives (drive command to the next other command) of /ccu/command and /robot/ack."""
     cmds: list[tuple[float, str]] = []
-    for df in (trial.df(contract.COMMAND.name), trial.df(contract.COMMAND_ACK.name)):
-        if not df.empty and {"command", "t_s"} <= set(df.columns):
-            cmds += [(float(a), str(b)) for a, b in zip(df["t_s"], df["command"], strict=True)]
+    for topic in (contract.COMMAND.name, contract.COMMAND_ACK.name):
+        c, t = trial.column(topic, "command"), trial.column(topic, "t_s", float)
+        if c is not None and t is not None:
+            cmds += [(float(a), str(b)) for a, b in zip(t, c, strict=True)]
     return M.drive_intervals(cmds, t_end)
 
 
@@ -313,12 +319,11 @@ def _disturbance(
         warnings.append(f"recovery censored: {rec.reason}")
 
 
-def _pwm(out: _Work, tel: Any, t: np.ndarray, trial: Trial, p: M.MetricParams) -> None:
+def _pwm(out: _Work, th: np.ndarray, t: np.ndarray, trial: Trial, p: M.MetricParams) -> None:
     lifts = _events(trial, "payload_lift") or _robot_events(trial, "LIFT")
     if not lifts:
         return
     side = trial.trial_meta.get("payload_side") or "right"
-    th = tel["pitch_deg"].to_numpy(dtype=float)
     releases = [x for x in _robot_events(trial, "RELEASE") if x > lifts[0]]
     rel = releases[0] if releases else None
     problems = M.rest_problems(t, th, lifts[0], _drives(trial, float(t[-1])), rel, p)
@@ -328,14 +333,8 @@ def _pwm(out: _Work, tel: Any, t: np.ndarray, trial: Trial, p: M.MetricParams) -
             + "; ".join(problems)
         )
         return
-    res = M.pwm_asymmetry(
-        t,
-        tel["pwm_left"].to_numpy(dtype=float),
-        tel["pwm_right"].to_numpy(dtype=float),
-        lifts[0],
-        side,
-        p,
-    )
+    left, right = (_need(trial, contract.TELEMETRY.name, c) for c in ("pwm_left", "pwm_right"))
+    res = M.pwm_asymmetry(t, left, right, lifts[0], side, p)
     out.pwm = res
     out.entry["pwm_loaded_increase_pct"] = res.loaded_increase_pct
     out.entry["pwm_asymmetry_pct"] = res.asymmetry_pct

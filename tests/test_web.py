@@ -366,12 +366,26 @@ def test_loopback_without_a_token_stays_open(trials: Path) -> None:
 
 
 def _server_cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """CPU seconds of the server and of every process under it (its analysis workers)."""
+    total = 0.0
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo.extend(int(c) for c in (task / "children").read_text().split())
+        except OSError:
+            continue  # gone meanwhile
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
 
 
 def first_load_cpu(folder: Path, concurrent: int) -> float:
-    """CPU seconds the server spends answering `concurrent` simultaneous first /api/trials."""
+    """CPU seconds the server (and its workers) spend on `concurrent` simultaneous first
+    /api/trials, until every file is analysed."""
+    import json
+    import time
     from concurrent.futures import ThreadPoolExecutor
 
     port = free_port()
@@ -383,6 +397,10 @@ def first_load_cpu(folder: Path, concurrent: int) -> float:
         with ThreadPoolExecutor(concurrent) as pool:
             codes = list(pool.map(lambda _: get(url + "/api/trials")[0], range(concurrent)))
         assert codes == [200] * concurrent
+        deadline = time.monotonic() + 300
+        while (s := json.loads(get(url + "/api/status")[2]))["analysed"] < s["trials"]:
+            assert time.monotonic() < deadline, s
+            time.sleep(0.1)
         return _server_cpu_s(proc.pid) - before
     finally:
         proc.terminate()

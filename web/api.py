@@ -7,21 +7,35 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import Response, StreamingResponse
 
-from web import trialfiles, views
+from web import rowjson, trialfiles, views
 from web.cache import one_line
 from web.deps import Cache, Filters, trial_file
 
 router = APIRouter()
 
 
-@router.get("/api/trials", summary="Every trial file with its metadata and headline metrics")
-def api_trials(cache: Cache, q: Filters) -> dict[str, Any]:
-    return views.trials_json(views.select_rows(cache.rows(), q))
+@router.get(
+    "/api/trials",
+    summary="Every trial file with its metadata and headline metrics",
+    response_class=Response,
+    responses={200: {"content": {"application/json": {}}}},
+)
+def api_trials(cache: Cache, q: Filters) -> Response:
+    cache.rows()  # new and changed files, then the answer for this state of the folder
+    body = cache.listing.memo(
+        ("api_trials", q), lambda rows: rowjson.trials_json_bytes(views.select_rows(rows, q))
+    )
+    return Response(body, media_type="application/json")
+
+
+@router.get("/api/status", summary="How many trials are listed, and how many are analysed")
+def api_status(cache: Cache) -> dict[str, int]:
+    return cache.status()
 
 
 @router.get("/api/conditions", summary="Per-condition statistics and LQR-vs-PID comparisons")
 def api_conditions(cache: Cache) -> dict[str, Any]:
-    return views.conditions_report(cache.rows(), cache.params)
+    return views.conditions_report(cache.analysed_rows(), cache.params)
 
 
 @router.get(

@@ -1,17 +1,26 @@
-"""The metrics cache: one SQLite file next to the trials.
+"""The trials and their metrics: the folder's listing, and one SQLite cache next to the trials.
 
-A row is keyed by the file (path, size, mtime) and by what computed it: the
-twip version and the metric parameters (`analysis_key`), so an upgrade or other
-parameters re-analyse instead of showing stale metrics. A file is analysed once;
-a list request only stats the folder and reads the cache. A file that grows
-(still being recorded) or changes is re-analysed on the next request. A file
-that cannot be analysed, for any reason, is cached as broken with a one-line
-reason (the traceback goes to the server's log), so it is shown as broken, not
-retried on every request and never a server error.
+The list answers from what is cheap: each file's name, size and modification
+time (web/folder.py, re-listed on every request, so new and changed files are
+noticed without a restart) and its `trial` metadata (recorder.quickinfo, read
+through the file's summary). Metrics come from the analyses: with the
+background indexer running (web/indexer.py; the app starts it), a file not
+analysed yet is a row with `analysed=False` until the indexer's result arrives;
+without it (a `TrialCache` used on its own), a list analyses what is new
+in-process before it answers.
 
-One analysis per file at a time: concurrent requests that find the same file
-new wait for the one analysis under way (a lock per file and key) and then read
-its result, so 20 first requests cost about what one does.
+A cached analysis is keyed by the file (path, size, mtime) and by what computed
+it: the twip version and the metric parameters (`analysis_key`), so an upgrade
+or other parameters re-analyse instead of showing stale metrics. A file is
+analysed once; a file that changes is analysed again (a file still being
+recorded keeps its last analysis while it grows, re-analysed now and then). A
+file that cannot be analysed, for any reason, is cached as broken with a
+one-line reason (the traceback goes to the server's log), so it is shown as
+broken, not retried on every request and never a server error.
+
+One analysis per file at a time: the indexer has one in flight per file, and
+without it concurrent requests that find the same file new wait for the one
+analysis under way (a lock per file and key) and then read its result.
 """
 
 from __future__ import annotations
@@ -20,26 +29,28 @@ import hashlib
 import json
 import logging
 import math
-import os
 import sqlite3
 import stat
 import threading
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from analysis.loader import load_trial
 from analysis.metrics import MetricParams
 from analysis.report import analyse
-from recorder.campaign import discarded_files
 from recorder.errors import TrialFileError, os_reason
 from recorder.writer import SOFTWARE
+from web.folder import Listed, list_folder
+from web.rows import Listing, Row, collapse
 
 CACHE_NAME = ".twip-cache.sqlite"
 SCHEMA_VERSION = 2
 TABLE = "analyses"
 MAX_REASON = 300  # characters of a broken file's one-line reason
 log = logging.getLogger("twip.web")
+__all__ = ["Row", "TrialCache", "analysis_key", "collapse", "finite", "inside", "one_line"]
+Result = tuple[str | None, str | None, bool, str | None]  # entry JSON, error, finished, trial_id
 
 
 def analysis_key(params: MetricParams, software: str | None = None) -> str:
@@ -74,28 +85,6 @@ def one_line(e: BaseException, failed: str = "could not analyse") -> str:
     return text if len(text) <= MAX_REASON else text[: MAX_REASON - 1] + "…"
 
 
-@dataclass(frozen=True)
-class Row:
-    rel: str  # path relative to the trials folder, '/'-separated
-    size: int
-    mtime_ns: int
-    entry: dict[str, Any] | None  # the report entry (docs/report.md) when analysed
-    error: str | None
-    finished: bool
-    trial_id: str | None = None  # the `trial` metadata's trial_id, if any
-    duplicates: tuple[str, ...] = field(default=())  # other files of the same trial
-
-    @property
-    def status(self) -> str:
-        if self.error is not None:
-            return "broken"
-        return "finished" if self.finished else "unfinished"
-
-    @property
-    def recovered(self) -> bool:
-        return self.rel.endswith(".recovered.mcap")
-
-
 def inside(root: Path, rel: str) -> Path | None:
     """The file `rel` under `root`, or None if it is not a trial file inside root.
 
@@ -117,40 +106,29 @@ def inside(root: Path, rel: str) -> Path | None:
     return p
 
 
-def collapse(rows: list[Row]) -> list[Row]:
-    """One row per trial: rows with the same trial_id become the best one's row.
+def analyse_file(root: Path, rel: str, params: MetricParams) -> Result:
+    """One file's analysis as it is cached: (entry JSON, error, finished, trial_id).
 
-    The finished file wins over an unfinished one, a `*.recovered.mcap` over the
-    unfinished original, a readable file over a broken one; the others are kept
-    in the winner's `duplicates`. Files without a trial_id are their own trial.
+    Never raises: whatever goes wrong is the file's, its reason in `error`.
+    Runs in the indexer's worker processes, or in-process without the indexer.
     """
-    groups: dict[str, list[Row]] = {}
-    out: list[Row] = []
-    for r in rows:
-        if r.trial_id:
-            groups.setdefault(r.trial_id, []).append(r)
-        else:
-            out.append(r)
-    rank = {"finished": 0, "unfinished": 1, "broken": 2}
-    for members in groups.values():
-        members.sort(key=lambda r: (rank[r.status], r.recovered, r.rel))
-        best, others = members[0], members[1:]
-        out.append(replace(best, duplicates=tuple(o.rel for o in others)))
-    out.sort(key=lambda r: r.rel)
-    return out
-
-
-def _walk(root: Path) -> list[Path]:
-    """Every `*.mcap` name under root (subfolders too, symlinked folders not followed)."""
-    found: list[Path] = []
-
-    def onerror(e: OSError) -> None:
-        log.warning("twip-web: cannot list %s: %s", e.filename, os_reason(e))
-
-    for top, dirs, names in os.walk(root, onerror=onerror, followlinks=False):
-        dirs.sort()
-        found.extend(Path(top) / n for n in sorted(names) if n.endswith(".mcap"))
-    return found
+    entry: str | None = None
+    error: str | None = None
+    finished = False
+    trial_id: str | None = None
+    try:
+        trial = load_trial(root / rel)
+        finished = trial.finished
+        tid = trial.trial_meta.get("trial_id")
+        trial_id = tid.strip() if isinstance(tid, str) and tid.strip() else None
+        e = finite(analyse(trial, params).as_dict())
+        e["file"] = rel
+        entry = json.dumps(e, allow_nan=False)  # it must be servable as it is
+    except Exception as e:  # any failure is this file's, shown as broken
+        if not isinstance(e, TrialFileError | OSError):
+            log.exception("twip-web: %s: analysis failed", root / rel)
+        entry, error = None, one_line(e)
+    return entry, error, finished, trial_id
 
 
 class TrialCache:
@@ -162,49 +140,73 @@ class TrialCache:
         self._flights: dict[tuple[str, int, int], threading.Lock] = {}
         self._flights_lock = threading.Lock()
         self._db = sqlite3.connect(str(root / CACHE_NAME), check_same_thread=False)
+        self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.execute(
             f"CREATE TABLE IF NOT EXISTS {TABLE} (rel TEXT PRIMARY KEY, size INTEGER, "
             "mtime_ns INTEGER, key TEXT, entry TEXT, error TEXT, finished INTEGER, trial_id TEXT)"
         )
         self._db.execute("DROP TABLE IF EXISTS trials")  # schema 1: keyed without the version
         self._db.commit()
+        self.listing = Listing(self._analysed_rows_from_db())
+        # set by web.indexer.Indexer while it runs: analyses go to it, lists do not wait
+        self.background: Callable[[], None] | None = None
 
-    def files(self) -> list[tuple[str, int, int]]:
+    # --------------------------------------------------------------------- listing
+
+    def files(self) -> list[Listed]:
         """(rel, size, mtime_ns) of every regular `.mcap` file inside the folder."""
-        try:
-            base = self.root.resolve()
-        except (OSError, RuntimeError):
-            return []
-        out = []
-        skip: dict[Path, set[Path]] = {}  # folder -> its campaign's partial files
-        for p in _walk(self.root):
-            try:
-                real = p.resolve()
-                if not real.is_relative_to(base):
-                    continue  # a symlink leading out of the folder
-                folder = real.parent
-                if folder not in skip:
-                    skip[folder] = discarded_files(folder)
-                if real in skip[folder]:
-                    continue  # the partial file of an interrupted campaign trial
-                st = real.stat()
-            except (OSError, RuntimeError, ValueError):
-                continue  # a symlink loop, a dangling link, a file deleted meanwhile
-            if not stat.S_ISREG(st.st_mode):
-                continue  # a FIFO, a device, a folder named x.mcap
-            rel = p.relative_to(self.root).as_posix()
-            try:
-                rel.encode("utf-8")
-            except UnicodeEncodeError:  # a name no URL or JSON can carry
-                log.warning("twip-web: skipping %r: its name is not UTF-8", rel)
-                continue
-            out.append((rel, st.st_size, st.st_mtime_ns))
-        return out
+        return list_folder(self.root)
 
-    def _cached(self) -> dict[str, tuple[Any, ...]]:
+    def scan(self) -> list[Row]:
+        """Every file's row now, analysed or not (cheap: a listing and new files' metadata)."""
+        rows = self.listing.update(self.root, self.files())
+        self.forget(self.listing.take_gone())
+        if self.background is not None and self.listing.pending:
+            self.background()  # wake the indexer
+        return rows
+
+    def all_rows(self, need: str | None = None) -> list[Row]:
+        """Every trial file under the folder, one row each, sorted by name.
+
+        Without the indexer, what is new or changed is analysed first. With it,
+        rows not analysed yet are returned as they are, except `need`, a file
+        whose analysis is waited for (a trial page).
+        """
+        if self.background is None:
+            for rel, size, mtime in self.listing.todo(self.files()):
+                self._analyse_once(rel, size, mtime)
+            return self.scan()
+        rows = self.scan()
+        if need is not None:
+            self.listing.wait_for(need, self.scan)
+            rows = self.scan()
+        return rows
+
+    def rows(self) -> list[Row]:
+        """One row per trial (`collapse`): what the lists count."""
+        if self.background is None:
+            return collapse(self.all_rows())
+        self.scan()
+        return self.listing.collapsed()
+
+    def analysed_rows(self, timeout_s: float = 600.0) -> list[Row]:
+        """One row per trial, once every file is analysed (what the conditions need)."""
+        if self.background is None:
+            return self.rows()
+        self.listing.wait_all(self.scan, timeout_s)
+        return self.rows()
+
+    def status(self) -> dict[str, int]:
+        """{"trials": N, "analysed": M}: rows listed, and how many of them are analysed."""
+        self.scan()
+        return self.listing.status()
+
+    # --------------------------------------------------------------------- analyses
+
+    def _analysed_rows_from_db(self) -> dict[str, Row]:
         with self._lock:
             return {
-                r[0]: r
+                r[0]: _row(r)
                 for r in self._db.execute(
                     f"SELECT rel, size, mtime_ns, entry, error, finished, trial_id FROM {TABLE} "
                     "WHERE key = ?",
@@ -213,36 +215,8 @@ class TrialCache:
             }
 
     def _lookup(self, rel: str, size: int, mtime: int) -> Row | None:
-        with self._lock:
-            c = self._db.execute(
-                f"SELECT rel, size, mtime_ns, entry, error, finished, trial_id FROM {TABLE} "
-                "WHERE rel = ? AND key = ?",
-                (rel, self.key),
-            ).fetchone()
-        return _row(c) if c is not None and c[1] == size and c[2] == mtime else None
-
-    def all_rows(self) -> list[Row]:
-        """Every trial file under the folder, one row each, analysing what is new or changed."""
-        files = self.files()
-        cached = self._cached()
-        out = []
-        for rel, size, mtime in files:
-            c = cached.get(rel)
-            if c is not None and c[1] == size and c[2] == mtime:
-                out.append(_row(c))
-            else:
-                out.append(self._analyse_once(rel, size, mtime))
-        gone = set(cached) - {f[0] for f in files}
-        if gone:
-            with self._lock:
-                self._db.executemany(f"DELETE FROM {TABLE} WHERE rel = ?", [(g,) for g in gone])
-                self._db.commit()
-        out.sort(key=lambda r: r.rel)
-        return out
-
-    def rows(self) -> list[Row]:
-        """One row per trial (`collapse`): what the lists and the conditions count."""
-        return collapse(self.all_rows())
+        done = self.listing.done.get(rel)
+        return done if done is not None and (done.size, done.mtime_ns) == (size, mtime) else None
 
     def _analyse_once(self, rel: str, size: int, mtime: int) -> Row:
         """The file's row: analysed here, or by the request already analysing it."""
@@ -259,41 +233,32 @@ class TrialCache:
                     self._flights.pop(k, None)
 
     def _analyse(self, rel: str, size: int, mtime: int) -> Row:
-        entry: dict[str, Any] | None = None
-        error: str | None = None
-        finished = False
-        trial_id: str | None = None
-        try:
-            trial = load_trial(self.root / rel)
-            finished = trial.finished
-            tid = trial.trial_meta.get("trial_id")
-            trial_id = tid.strip() if isinstance(tid, str) and tid.strip() else None
-            entry = finite(analyse(trial, self.params).as_dict())
-            entry["file"] = rel
-            json.dumps(entry, allow_nan=False)  # it must be servable as it is
-        except Exception as e:  # any failure is this file's, shown as broken
-            if not isinstance(e, TrialFileError | OSError):
-                log.exception("twip-web: %s: analysis failed", self.root / rel)
-            entry, error = None, one_line(e)
-        row = Row(rel, size, mtime, entry, error, finished, trial_id)
+        """Analyse the file here, in this process, and record the result."""
+        return self.record([(rel, size, mtime, analyse_file(self.root, rel, self.params))])[0]
+
+    def record(self, results: list[tuple[str, int, int, Result]]) -> list[Row]:
+        """Cache analyses (one commit for all of them) and make them the files' rows."""
         with self._lock:
-            self._db.execute(
+            self._db.executemany(
                 f"INSERT OR REPLACE INTO {TABLE} VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    rel,
-                    size,
-                    mtime,
-                    self.key,
-                    json.dumps(entry) if entry else None,
-                    error,
-                    int(finished),
-                    trial_id,
-                ),
+                [
+                    (rel, size, mtime, self.key, res[0], res[1], int(res[2]), res[3])
+                    for rel, size, mtime, res in results
+                ],
             )
             self._db.commit()
-        return row
+        rows = [_row((rel, size, mtime, *res)) for rel, size, mtime, res in results]
+        self.listing.record(rows)
+        return rows
+
+    def forget(self, gone: list[str]) -> None:
+        """Drop the cached analyses of files no longer in the folder."""
+        if gone:
+            with self._lock:
+                self._db.executemany(f"DELETE FROM {TABLE} WHERE rel = ?", [(g,) for g in gone])
+                self._db.commit()
 
 
 def _row(c: tuple[Any, ...]) -> Row:
     entry = json.loads(c[3]) if c[3] else None
-    return Row(c[0], c[1], c[2], entry, c[4], bool(c[5]), c[6])
+    return Row(c[0], c[1], c[2], entry, c[4], bool(c[5]), c[6], entry_json=c[3] or None)

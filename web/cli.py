@@ -34,6 +34,16 @@ def port_number(text: str) -> int:
     return n
 
 
+def worker_count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of processes") from None
+    if not 1 <= n <= 256:
+        raise argparse.ArgumentTypeError(f"{n} is not a number of processes (1..256)")
+    return n
+
+
 def is_loopback(host: str) -> bool:
     """Whether binding `host` serves this machine only."""
     if host == "localhost":
@@ -59,6 +69,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--token",
         default=None,
         help=f"require this token on every request (default: ${TOKEN_ENV}); needed off loopback",
+    )
+    ap.add_argument(
+        "--workers",
+        type=worker_count,
+        default=None,
+        help="processes analysing the trials in the background (default: one per core); "
+        "the list answers at once and fills in metrics as they are analysed",
     )
     a = ap.parse_args(argv)
     if a.token is None:
@@ -106,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from web.app import create_app
 
-    app = create_app(a.trials, token=a.token)
+    app = create_app(a.trials, token=a.token, workers=a.workers)
     url = f"http://{a.host}:{a.port}/"
     if not is_loopback(a.host):
         print(

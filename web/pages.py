@@ -23,12 +23,13 @@ _INLINE_SCRIPT = re.compile(r"<script>(.*?)</script>", re.S)
 
 @router.get("/")
 def trials_page(request: Request, cache: Cache, q: Filters) -> HTMLResponse:
-    return render(request, "trials.html", "Trials", views.trials_page(cache.rows(), q))
+    data = views.trials_page(cache.rows(), q)
+    return render(request, "trials.html", "Trials", {**data, "index": cache.status()})
 
 
 @router.get("/conditions")
 def conditions_page(request: Request, cache: Cache) -> HTMLResponse:
-    rep = views.conditions_report(cache.rows(), cache.params)
+    rep = views.conditions_report(cache.analysed_rows(), cache.params)
     return render(request, "conditions.html", "Conditions", {"rep": rep})
 
 

@@ -56,7 +56,7 @@ def detail(
 
     Plots that could not be drawn are named in the detail's `plot_errors`.
     """
-    every = cache.all_rows()
+    every = cache.all_rows(need=rel)  # this file's analysis, now (the indexer's first)
     row = views.find_row(every, rel)
     used = next((r for r in collapse(every) if r.rel == rel or rel in r.duplicates), None)
     out = views.detail_head(rel, row, used)

@@ -24,8 +24,14 @@ log = logging.getLogger("twip.web")
 
 
 def value(r: Row, k: str) -> Any:
-    """A field of the row's report entry; None for a file that could not be analysed."""
-    return r.entry.get(k) if r.entry else None
+    """A field of the row's report entry; None for a file that could not be analysed.
+
+    A row not analysed yet has its `trial` metadata's fields (scenario,
+    payload_g, controller, ...), so it is filtered and sorted by them already.
+    """
+    if r.entry is not None:
+        return r.entry.get(k)
+    return r.meta.get(k) if r.meta is not None else None
 
 
 def number(v: Any) -> float | None:
@@ -142,8 +148,13 @@ def filter_rows(rows: list[Row], q: TrialQuery) -> list[Row]:
 
 
 def sort_rows(rows: list[Row], sort: str | None, order: str | None) -> list[Row]:
-    key = SORTABLE.get(sort or "file", SORTABLE["file"])
-    return sorted(rows, key=key, reverse=(order == "desc"))
+    """The rows in the asked order; by default by file, the live ones (recording now) first."""
+    if sort is None or sort not in SORTABLE:
+        out = sorted(rows, key=SORTABLE["file"], reverse=(order == "desc"))
+        if any(r.live for r in out):
+            out.sort(key=lambda r: not r.live)  # stable: by file within each
+        return out
+    return sorted(rows, key=SORTABLE[sort], reverse=(order == "desc"))
 
 
 def select_rows(rows: list[Row], q: TrialQuery) -> list[Row]:
@@ -158,23 +169,6 @@ def duplicate_note(r: Row) -> str | None:
     return f"one trial in {len(r.duplicates) + 1} files: used {r.rel}; duplicates: " + ", ".join(
         r.duplicates
     )
-
-
-def row_json(r: Row) -> dict[str, Any]:
-    return {
-        "file": r.rel,
-        "status": r.status,
-        "error": r.error,
-        "size": r.size,
-        "trial_id": r.trial_id,
-        "duplicates": list(r.duplicates),
-        "note": duplicate_note(r),
-        "trial": r.entry,
-    }
-
-
-def trials_json(rows: list[Row]) -> dict[str, Any]:
-    return {"trials": [row_json(r) for r in rows], "count": len(rows)}
 
 
 def conditions_report(rows: list[Row], params: MetricParams) -> dict[str, Any]:
@@ -251,6 +245,9 @@ def table_row(r: Row) -> dict[str, Any]:
         "error": r.error,
         "note": duplicate_note(r),
         "entry": {k: e.get(k) for k in ROW_FIELDS} if e is not None else None,
+        "analysed": r.analysed,  # False: "analysing…", with the metadata's fields in "meta"
+        "live": r.live,
+        "meta": {k: (r.meta or {}).get(k) for k in ROW_FIELDS},
     }
 
 

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 import os
 import sys
-import textwrap
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
@@ -17,7 +15,8 @@ from typing import Any
 
 from analysis.loader import load_trial
 from analysis.metrics import MetricParams
-from analysis.report import LEGEND, analyse, build_report, finite, remarks, write_csv
+from analysis.report import analyse, build_report, finite, write_csv
+from analysis.terminal import render_terminal
 from analysis.trials import campaign_plans, count_once, expand
 from recorder.errors import ConfigError, TrialFileError
 
@@ -167,116 +166,6 @@ class _Progress:
         if self.enabled:
             sys.stderr.write("\r" + " " * 60 + "\r")
             sys.stderr.flush()
-
-
-def _fmt(v: Any, nd: int = 2) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.{nd}f}"
-    return str(v)
-
-
-def _pm(m: dict[str, Any], nd: int = 2) -> str:
-    if not m or m.get("mean") is None:
-        return "-"
-    s = f"{m['mean']:.{nd}f}"
-    if m.get("std") is not None:
-        s += f" ± {m['std']:.{nd}f}"
-    return s
-
-
-def table(rows: list[list[str]], header: list[str]) -> str:
-    w = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
-    lines = ["  ".join(h.ljust(w[i]) for i, h in enumerate(header))]
-    lines.append("  ".join("-" * x for x in w))
-    lines += ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows]
-    return "\n".join(lines)
-
-
-def _trial_rows(rep: dict[str, Any]) -> list[list[str]]:
-    return [
-        [
-            Path(e["file"]).name,
-            _fmt(e["success"]),
-            _fmt(e["peak_pitch_deg"]),
-            _fmt(e["recovery_s"]),
-            _fmt(e["recovery_from_peak_s"]),
-            _fmt(e["pwm_loaded_increase_pct"], 1),
-            _fmt(e["pwm_asymmetry_pct"], 1),
-            _fmt(e["path_error_mean_cm"]),
-            _fmt(e["telemetry_rate_hz"], 1),
-            _fmt(e["lost_frames"]),
-            "; ".join(remarks(e)),
-        ]
-        for e in rep["trials"]
-    ]
-
-
-def _n(c: dict[str, Any]) -> str:
-    return f"{c['n']}/{c['planned']}" if c.get("planned") is not None else str(c["n"])
-
-
-def render_terminal(rep: dict[str, Any], per_trial: bool) -> str:
-    out = io.StringIO()
-    head = ["trial", "ok", "peak °", "recovery s", "from peak s", "PWM +%", "asym %"]
-    if per_trial and rep["trials"]:
-        head += ["path cm", "rate Hz", "lost", "notes"]
-        out.write(table(_trial_rows(rep), head) + "\n\n")
-    rows = []
-    for c in rep["conditions"]:
-        m = c["metrics"]
-        rows.append(
-            [
-                c["scenario"],
-                _fmt(c["payload_g"]),
-                c["controller"],
-                _n(c),
-                f"{c['successes']}/{c['n']}",
-                str(len(c["excluded"])),
-                _pm(m["peak_pitch_deg"]),
-                _pm(m["recovery_s"]),
-                _pm(m["recovery_from_peak_s"]),
-                _pm(m["pwm_loaded_increase_pct"], 1),
-                _pm(m["pwm_asymmetry_pct"], 1),
-                _pm(m["path_error_mean_cm"]),
-            ]
-        )
-    if rows:
-        planned = any(c.get("planned") is not None for c in rep["conditions"])
-        cols = ["scenario", "payload g", "controller", "n/planned" if planned else "n"]
-        cols += ["success", "excl", "peak pitch °", "recovery s", "from peak s"]
-        out.write(table(rows, [*cols, "PWM inc %", "PWM asym %", "path err cm"]) + "\n")
-        for c in rep["conditions"]:
-            for x in c["excluded"]:
-                out.write(f"excluded: {Path(x['file']).name}: {x['reason']}\n")
-    if rep["comparisons"]:
-        rows = [
-            [
-                c["scenario"],
-                _fmt(c["payload_g"]),
-                _fmt(c["lqr_mean"]),
-                _fmt(c["pid_mean"]),
-                _fmt(c["ratio_pid_over_lqr"]),
-                _fmt(c["welch_p"], 4),
-                f"{c['lqr_n']} / {c['pid_n']}",
-                f"{c['lqr_successes']} / {c['pid_successes']}",
-                _fmt(c["n_per_group_for_80pct_power"]),
-                c["power_reason"] or "",
-            ]
-            for c in rep["comparisons"]
-        ]
-        out.write("\nLQR vs PID, recovery time from onset (mean, s)\n")
-        cols = ["scenario", "payload g", "LQR", "PID", "PID/LQR", "Welch p", "n LQR / PID"]
-        cols += ["successes LQR / PID", "n/group 80% power", "why no power figure"]
-        out.write(table(rows, cols) + "\n")
-    if rep["trials"]:
-        out.write("\n" + textwrap.fill(LEGEND, 100) + "\n")
-    for e in rep["errors"]:
-        out.write(f"error: {e['file']}: {e['error']}\n")
-    return out.getvalue()
 
 
 # metric parameters that must be > 0 (the others >= 0); every one finite

@@ -8,16 +8,29 @@ import math
 from pathlib import Path
 from typing import Any
 
+from analysis.labels import label, outcome, show
 from analysis.report import LEGEND, finite, remarks
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}
 table{border-collapse:collapse;margin:.5em 0 1.5em}th,td{border:1px solid #ccc;
 padding:.25em .6em;text-align:right}th{background:#f3f3f3}td.l,th.l{text-align:left}
-.bad{color:#b00}.ok{color:#070}.warn{color:#8a5a00;font-size:.9em}
+.bad{color:#b00}.ok{color:#070}.warn{color:#8a5a00;font-size:.9em}svg{width:100%;height:auto}
 section.trial{border-top:1px solid #ddd;margin-top:1.5em;padding-top:.5em}
 details summary{cursor:pointer}code{background:#f6f6f6;padding:0 .2em}
 """
+
+
+# the condition table's statistics, in order
+CONDITION_METRICS = (
+    "peak_pitch_deg",
+    "recovery_s",
+    "recovery_from_peak_s",
+    "pwm_loaded_increase_pct",
+    "pwm_asymmetry_pct",
+    "path_error_mean_cm",
+)
+ONE_DECIMAL = ("peak_pitch_deg", "pwm_loaded_increase_pct", "pwm_asymmetry_pct")
 
 
 def fmt(v: Any, nd: int = 2) -> str:
@@ -47,6 +60,10 @@ def embed_json(obj: Any) -> str:
     return blob.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
+def _sv(key: str, e: dict[str, Any]) -> str:
+    return html.escape(show(key, e.get(key)))
+
+
 def condition_table(rep: dict[str, Any]) -> str:
     rows = []
     for c in rep["conditions"]:
@@ -59,41 +76,49 @@ def condition_table(rep: dict[str, Any]) -> str:
         )
         rows.append(
             "<tr>"
-            f"<td class=l>{html.escape(c['scenario'])}</td><td>{fmt(c['payload_g'])}</td>"
+            f"<td class=l>{html.escape(c['scenario'])}</td>"
+            f"<td>{html.escape(show('payload_g', c['payload_g']))}</td>"
             f"<td class=l>{html.escape(c['controller'])}</td><td>{n}</td>"
             f"<td class=l>{len(c['excluded'])}{excl}</td>"
-            f"<td>{c['successes']}/{c['n']}</td><td>{_pm(m['peak_pitch_deg'], 1)}</td>"
-            f"<td>{_pm(m['recovery_s'])}</td><td>{_pm(m['recovery_from_peak_s'])}</td>"
-            f"<td>{_pm(m['pwm_loaded_increase_pct'], 1)}</td>"
-            f"<td>{_pm(m['pwm_asymmetry_pct'], 1)}</td><td>{_pm(m['path_error_mean_cm'])}</td>"
-            "</tr>"
+            f"<td>{c['successes']}/{c['n']}</td>"
+            + "".join(
+                f"<td>{_pm(m[k], 1 if k in ONE_DECIMAL else 2)}</td>" for k in CONDITION_METRICS
+            )
+            + "</tr>"
         )
-    return (
-        "<table><tr><th class=l>scenario</th><th>payload g</th><th class=l>controller</th>"
-        "<th>n (/planned)</th><th class=l>excluded</th><th>success</th><th>peak pitch °</th>"
-        "<th>recovery s</th><th>from peak s</th>"
-        "<th>PWM increase %</th><th>PWM asymmetry %</th><th>path error cm</th></tr>"
-        + "".join(rows)
-        + "</table>"
+    head = "".join(
+        f"<th{' class=l' if left else ''}>{html.escape(h)}</th>"
+        for h, left in (
+            (label("scenario"), True),
+            (label("payload_g"), False),
+            (label("controller"), True),
+            ("Trials (/planned)", False),
+            (label("excluded"), True),
+            (label("successes"), False),
+            *((label(k), False) for k in CONDITION_METRICS),
+        )
     )
+    return "<table><tr>" + head + "</tr>" + "".join(rows) + "</table>"
 
 
 def comparison_table(rep: dict[str, Any]) -> str:
     if not rep["comparisons"]:
         return "<p>No (scenario, payload) has both lqr and pid trials.</p>"
     rows = "".join(
-        f"<tr><td class=l>{html.escape(c['scenario'])}</td><td>{fmt(c['payload_g'])}</td>"
+        f"<tr><td class=l>{html.escape(c['scenario'])}</td>"
+        f"<td>{html.escape(show('payload_g', c['payload_g']))}</td>"
         f"<td>{fmt(c['lqr_mean'])}</td><td>{fmt(c['pid_mean'])}</td>"
         f"<td>{fmt(c['ratio_pid_over_lqr'])}</td><td>{fmt(c['welch_p'], 4)}</td>"
         f"<td>{c['lqr_n']} / {c['pid_n']}</td><td>{c['lqr_successes']} / {c['pid_successes']}"
-        f"</td><td>{fmt(c['n_per_group_for_80pct_power'])}"
+        f"</td><td>{_sv('n_per_group_for_80pct_power', c)}"
         f"{' (' + html.escape(c['power_reason']) + ')' if c['power_reason'] else ''}</td></tr>"
         for c in rep["comparisons"]
     )
     return (
-        "<table><tr><th class=l>scenario</th><th>payload g</th><th>LQR recovery s</th>"
-        "<th>PID recovery s</th><th>PID/LQR</th><th>Welch p</th><th>n LQR / PID</th>"
-        "<th>successes LQR / PID</th><th>n per group for 80 % power</th></tr>" + rows + "</table>"
+        f"<table><tr><th class=l>{label('scenario')}</th><th>{label('payload_g')}</th>"
+        f"<th>{label('lqr_mean')}</th><th>{label('pid_mean')}</th><th>PID / LQR</th>"
+        "<th>Welch p</th><th>Trials LQR / PID</th><th>Successes LQR / PID</th>"
+        f"<th>{label('n_per_group_for_80pct_power')}</th></tr>" + rows + "</table>"
     )
 
 
@@ -101,15 +126,16 @@ def trial_section(e: dict[str, Any], plots: dict[str, str] | None, idx: int) -> 
     name = html.escape(Path(e["file"]).name)
     ok = e.get("success")
     cls = "ok" if ok else "bad"
+    word = "success" if ok else f"not a success: {outcome(e)}"
     head = (
         f"<section class=trial id=t{idx}><h3>{name} <span class={cls}>"
-        f"{'success' if ok else 'not a success'}</span></h3>"
-        f"<p>{html.escape(str(e.get('scenario')))}, {fmt(e.get('payload_g'))} g "
+        f"{html.escape(word)}</span></h3>"
+        f"<p>{html.escape(str(e.get('scenario')))}, {_sv('payload_g', e)} g "
         f"({html.escape(str(e.get('payload_side')))}), {html.escape(str(e.get('controller')))}, "
-        f"trial {fmt(e.get('trial_index'))}. Peak {fmt(e['peak_pitch_deg'], 1)}° at "
-        f"{fmt(e['peak_time_s'])} s; recovery {fmt(e['recovery_s'])} s from onset, "
-        f"{fmt(e['recovery_from_peak_s'])} s from the peak; telemetry "
-        f"{fmt(e['telemetry_rate_hz'], 1)} Hz, {fmt(e['lost_frames'])} lost.</p>"
+        f"trial {_sv('trial_index', e)}. Peak {_sv('peak_pitch_deg', e)}° at "
+        f"{_sv('peak_time_s', e)} s; recovery {_sv('recovery_s', e)} s from onset, "
+        f"{_sv('recovery_from_peak_s', e)} s from the peak; telemetry "
+        f"{_sv('telemetry_rate_hz', e)} Hz, {_sv('lost_frames', e)} lost frames.</p>"
     )
     why = remarks(e)
     if why:

@@ -1,7 +1,11 @@
 """Per-trial plots as inline SVG: pitch (baseline, band, onset, peak, recovery marked),
 PWM per wheel (lift and both windows shaded), path against the ideal trajectory.
 
-Shared by the HTML report and the web dashboard. `pitch_figure`, `pwm_figure`
+Shared by the HTML report and the web dashboard. The SVG scales to the width of
+the page (`width="100%"` with its viewBox). Legends sit outside the axes, to
+the right, so they never cover data; left and right PWM differ in colour and
+line style; a trial that is not a success says why above its pitch plot
+("not a success: tipped over at 0.45 s"). `pitch_figure`, `pwm_figure`
 and `path_figure` return `matplotlib.figure.Figure` objects (for a notebook:
 `fig.savefig(...)`, or display it); `trial_plots` renders them to SVG strings.
 No pyplot, no backend switch, and the user's `matplotlib.rcParams` are never
@@ -12,6 +16,7 @@ save time (`svg.fonttype`) is applied under a lock for the save alone.
 from __future__ import annotations
 
 import io
+import re
 import threading
 from typing import Any
 
@@ -26,7 +31,15 @@ from analysis.trial_metrics import TrialResult
 from recorder import contract
 
 FONT_PT = 9.0
+LEGEND_PT = 8.0
+WIDE_IN = 11.0  # the time plots' width in inches; the page scales the SVG to its width
 _save_lock = threading.Lock()
+_SIZE = re.compile(r'<svg([^>]*?) width="[^"]*" height="[^"]*"')
+# PWM per wheel: (column, label, colour, line style)
+PWM_LINES = (
+    ("pwm_left", "PWM left", "#1f5fa8", "-"),
+    ("pwm_right", "PWM right", "#e07b00", "--"),
+)
 
 
 def _axes(figsize: tuple[float, float]) -> tuple[Figure, Axes]:
@@ -42,19 +55,32 @@ def _labels(ax: Axes, x: str, y: str) -> None:
     ax.set_ylabel(y, fontsize=FONT_PT)
 
 
+def _legend(ax: Axes) -> None:
+    """The legend outside the axes, on their right: it never covers the data."""
+    ax.legend(
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        borderaxespad=0.0,
+        fontsize=LEGEND_PT,
+        frameon=False,
+    )
+
+
 def svg(fig: Figure) -> str:
-    """The figure as an inline SVG element (text kept as text)."""
+    """The figure as an inline SVG element (text kept as text) as wide as its container."""
     buf = io.StringIO()
     with _save_lock, matplotlib.rc_context({"svg.fonttype": "none"}):
         fig.savefig(buf, format="svg", bbox_inches="tight")
     s = buf.getvalue()
-    return s[s.find("<svg") :]
+    s = s[s.find("<svg") :]
+    # the viewBox keeps the aspect; the width follows the page
+    return _SIZE.sub(r'<svg\1 width="100%"', s, count=1)
 
 
 def pitch_figure(trial: Trial, a: TrialResult, p: MetricParams) -> Figure:
     """Pitch over robot time, with the onset, baseline, peak, band and recovery marked."""
     tel = trial.telemetry
-    fig, ax = _axes((7.5, 2.8))
+    fig, ax = _axes((WIDE_IN, 3.0))
     t = tel["t_s"].to_numpy()
     ax.plot(t, tel["pitch_deg"], lw=1.0, color="#1f5fa8", label="pitch (telemetry)")
     truth = trial.df(contract.SIM_TRUTH.name)
@@ -96,35 +122,37 @@ def pitch_figure(trial: Trial, a: TrialResult, p: MetricParams) -> Figure:
                 r.t_recovered_s, color="#2ca02c", lw=1.2, label=f"recovered {r.recovery_s:.2f} s"
             )
     _labels(ax, "robot time (s)", "pitch (°)")
-    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    if a.failure and not a.success:
+        ax.set_title(f"not a success: {a.failure}", loc="left", color="#b00", fontsize=FONT_PT)
+    _legend(ax)
     return fig
 
 
 def pwm_figure(trial: Trial, a: TrialResult, p: MetricParams) -> Figure:
     """PWM per wheel over robot time, with the lift and both windows shaded."""
     tel = trial.telemetry
-    fig, ax = _axes((7.5, 2.4))
-    ax.plot(tel["t_s"], tel["pwm_left"], lw=0.9, color="#1f77b4", label="PWM left")
-    ax.plot(tel["t_s"], tel["pwm_right"], lw=0.9, color="#ff7f0e", label="PWM right")
+    fig, ax = _axes((WIDE_IN, 2.6))
+    for col, name, colour, style in PWM_LINES:
+        ax.plot(tel["t_s"], tel[col], lw=1.0, color=colour, ls=style, label=name)
     if a.pwm is not None:
         tl = a.pwm.t_lift_s
         ax.axvline(tl, color="k", lw=1, label="payload lift")
         ax.axvspan(
             tl - p.pwm_before_from_s,
             tl - p.pwm_before_to_s,
-            color="#1f77b4",
-            alpha=0.12,
+            color="#1f5fa8",
+            alpha=0.10,
             label="before window",
         )
         ax.axvspan(
             tl + p.pwm_after_from_s,
             tl + p.pwm_after_to_s,
-            color="#ff7f0e",
-            alpha=0.12,
+            color="#e07b00",
+            alpha=0.10,
             label="after window",
         )
     _labels(ax, "robot time (s)", "PWM (counts)")
-    ax.legend(loc="upper right", fontsize=7, ncol=3)
+    _legend(ax)
     return fig
 
 
@@ -134,7 +162,7 @@ def path_figure(a: TrialResult) -> Figure | None:
     ideal = a.ideal_cm
     if path is None or ideal is None:
         return None
-    fig, ax = _axes((4.2, 4.2))
+    fig, ax = _axes((5.5, 4.2))
     ideal = np.asarray(ideal)
     path = np.asarray(path)
     ax.plot(ideal[:, 0], ideal[:, 1], "o--", color="#555", lw=1, ms=4, label="ideal")
@@ -142,7 +170,7 @@ def path_figure(a: TrialResult) -> Figure | None:
     ax.set_aspect("equal")
     ax.invert_yaxis()  # arena cm as the camera sees it
     _labels(ax, "x (cm)", "y (cm)")
-    ax.legend(fontsize=7)
+    _legend(ax)
     return fig
 
 

@@ -118,7 +118,9 @@ def test_user_text_is_escaped(client: TestClient, camera_trial: Path) -> None:
     for url in ("/", f"/trial/lab_a/{camera_trial.name}"):
         text = client.get(url).text
         assert "<script>alert" not in text
-        assert "&lt;script&gt;alert(&#x27;x&#x27;)&lt;/script&gt; &amp; co" in text
+        # escaped as Jinja2 (&#39;) or html.escape (&#x27;) writes a quote
+        escaped = "&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt; &amp; co"
+        assert escaped in text or escaped.replace("&#39;", "&#x27;") in text
 
 
 @pytest.mark.parametrize(

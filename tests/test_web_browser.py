@@ -115,7 +115,7 @@ def test_pages_render_and_filtering_works(server: str) -> None:
         page.wait_for_selector("#plot-pitch svg")
         assert page.locator("#plot-pwm svg").count() == 1
         assert page.locator("table#events tr").count() > 2
-        assert page.locator("#metrics").inner_text().count("peak_pitch_deg") == 1
+        assert page.locator("#metrics").inner_text().count("Peak pitch (°)") == 1
         # the conditions page
         page.goto(server + "/conditions")
         assert "LQR vs PID" in page.content()

@@ -29,7 +29,7 @@ from analysis.loader import load_trial
 from analysis.metrics import MetricParams
 from recorder import contract
 from recorder.writer import TrialWriter
-from web import trialfiles, views
+from web import trialfiles, trialpage
 from web.app import create_app
 from web.cache import TrialCache
 from web.templating import environment
@@ -235,7 +235,7 @@ def test_a_plot_that_fails_is_left_out_with_its_reason() -> None:
     html = (
         environment()
         .get_template("trial.html")
-        .render(title="x", **views.trial_page("x.mcap", d, svgs))
+        .render(title="x", **trialpage.trial_page("x.mcap", d, svgs))
     )
     assert "The pitch plot is left out: could not draw: LinAlgError" in html
     assert "id=plot-pwm" in html and "id=plot-pitch" not in html

@@ -26,11 +26,19 @@ TOKEN_ENV = "TWIP_WEB_TOKEN"
 
 
 def page_csp(
-    script: str = "'self'", style: str = "'self' 'unsafe-inline'", img: str = "'self' data:"
+    script: str = "'self'",
+    style: str = "'self' 'unsafe-inline'",
+    img: str = "'self' data:",
+    worker: str | None = None,
 ) -> str:
-    """The pages' Content-Security-Policy; scripts only from files the app serves."""
+    """The pages' Content-Security-Policy; scripts only from files the app serves.
+
+    Nothing comes from another site: /docs and /redoc load their files from the
+    app too (web/pages.py), so the API pages work with no network.
+    """
+    workers = f"worker-src {worker}; " if worker else ""
     return (
-        f"default-src 'self'; script-src {script}; style-src {style}; img-src {img}; "
+        f"default-src 'self'; script-src {script}; style-src {style}; img-src {img}; {workers}"
         "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
     )
 

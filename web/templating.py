@@ -1,8 +1,8 @@
 """The pages' Jinja2 templates (web/templates/), through FastAPI's `Jinja2Templates`.
 
 Autoescaping is on: every value a template prints is HTML-escaped unless it is
-`Markup`. The only Markup is what we generate from escaped data: `fmt`'s cells
-(analysis.html.fmt escapes), the condition and comparison tables of
+`Markup`. The only Markup is what we generate from escaped data: `fmt`'s and
+`show`'s cells (both escape), the condition and comparison tables of
 analysis.html (they escape every name), and matplotlib's SVG plots
 (web/trialfiles.py). No template uses `|safe`.
 """
@@ -16,9 +16,10 @@ import jinja2
 from fastapi import Request
 from fastapi.responses import HTMLResponse
 from fastapi.templating import Jinja2Templates
-from markupsafe import Markup
+from markupsafe import Markup, escape
 
 from analysis.html import comparison_table, condition_table, fmt
+from analysis.labels import show
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 
@@ -26,6 +27,11 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 def fmt_cell(v: Any, nd: int = 2) -> Markup:
     """A value for a cell: escaped, rounded, "–" when it does not apply."""
     return Markup(fmt(v, nd))
+
+
+def show_cell(v: Any, key: str) -> Markup:
+    """A field's value as people read it (analysis/labels.py): escaped, "-" when missing."""
+    return Markup(escape(show(key, v)))
 
 
 def conditions_html(rep: dict[str, Any]) -> Markup:
@@ -44,7 +50,7 @@ def environment() -> jinja2.Environment:
         trim_blocks=True,
         lstrip_blocks=True,
     )
-    env.filters.update(fmt=fmt_cell, condition_table=conditions_html)
+    env.filters.update(fmt=fmt_cell, show=show_cell, condition_table=conditions_html)
     env.filters["comparison_table"] = comparisons_html
     return env
 

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields
 from typing import Any
 from urllib.parse import quote, urlencode
 
+from analysis.labels import label, outcome
 from analysis.loader import Trial
 from analysis.metrics import MetricParams
-from analysis.report import METRIC_FIELDS, build_report
+from analysis.report import build_report
 from recorder import contract
 from web.cache import Row, finite, one_line
 
@@ -63,38 +64,25 @@ SORTABLE: dict[str, Callable[[Row], Any]] = {
     "status": lambda r: r.status,
 }
 
-# the trials table's columns: (sort key or None, label, left-aligned)
+# the trials table's columns: (sort key or None, field whose label heads it, left-aligned)
 COLUMNS: tuple[tuple[str | None, str, bool], ...] = (
-    ("file", "trial", True),
+    ("file", "file", True),
     ("scenario", "scenario", True),
-    ("payload_g", "payload g", True),
+    ("payload_g", "payload_g", False),
     ("controller", "controller", True),
-    (None, "#", False),
+    (None, "trial_index", False),
     ("status", "status", True),
     ("success", "success", True),
-    ("peak", "peak °", True),
-    ("recovery", "recovery s", True),
-    (None, "PWM inc %", False),
-    (None, "path err cm", False),
+    ("peak", "peak_pitch_deg", False),
+    ("recovery", "recovery_s", False),
+    (None, "pwm_loaded_increase_pct", False),
+    (None, "path_error_mean_cm", False),
     (None, "notes", True),
 )
 # the report entry's fields the table shows
-ROW_FIELDS = (
-    "scenario",
-    "payload_g",
-    "controller",
-    "trial_index",
-    "success",
-    "peak_pitch_deg",
-    "recovery_s",
-    "pwm_loaded_increase_pct",
-    "path_error_mean_cm",
-    "notes",
-)
+ROW_FIELDS = tuple(f for _, f, _ in COLUMNS[1:] if f not in ("status", "file"))
 SUCCESS = ("yes", "no")
 STATUSES = ("finished", "unfinished", "broken")
-METRIC_ROWS = ("success", "tip_over", "recovered", *METRIC_FIELDS)
-PLOTS = (("pitch", "Pitch"), ("pwm", "PWM per wheel"), ("path", "Path"))
 SORT_PARAMS = ("sort", "order")
 
 
@@ -201,6 +189,10 @@ def trial_url(rel: str) -> str:
     return f"/trial/{quote(rel)}"
 
 
+def live_url(rel: str) -> str:
+    return f"/live/{quote(rel)}"
+
+
 def _options(rows: list[Row], key: str) -> list[str]:
     return sorted({str(value(r, key)) for r in rows if value(r, key) is not None})
 
@@ -209,7 +201,7 @@ def _select(name: str, values: Iterable[str], q: TrialQuery) -> dict[str, Any]:
     chosen = q.filters().get(name)
     return {
         "name": name,
-        "label": name.replace("_", " "),
+        "label": label(name),
         "options": [{"value": v, "selected": chosen == v} for v in values],
     }
 
@@ -225,8 +217,8 @@ def selects(all_rows: list[Row], q: TrialQuery) -> list[dict[str, Any]]:
     ]
 
 
-def _column(key: str | None, label: str, left: bool, q: TrialQuery) -> dict[str, Any]:
-    col: dict[str, Any] = {"label": label, "left": left, "href": None, "arrow": ""}
+def _column(key: str | None, name: str, left: bool, q: TrialQuery) -> dict[str, Any]:
+    col: dict[str, Any] = {"label": label(name), "left": left, "href": None, "arrow": ""}
     if key is not None:
         nxt = "desc" if q.sort == key and q.order != "desc" else "asc"
         kept = {k: v for k, v in q.filters().items() if v}
@@ -238,18 +230,25 @@ def _column(key: str | None, label: str, left: bool, q: TrialQuery) -> dict[str,
 
 def columns(q: TrialQuery) -> list[dict[str, Any]]:
     """The table's headers; a sortable one links to its sort, keeping the filters."""
-    return [_column(key, label, left, q) for key, label, left in COLUMNS]
+    return [_column(key, name, left, q) for key, name, left in COLUMNS]
 
 
 def table_row(r: Row) -> dict[str, Any]:
-    """A row of the trials table: the file, its link and status, the entry's shown fields."""
+    """A row of the trials table: the file, its link and status, the entry's shown fields.
+
+    A trial being recorded (`live`) links to its live page; a trial that is not
+    a success says why in words (`outcome`: "tipped over at 0.45 s").
+    """
     e = r.entry
+    live = bool(getattr(r, "live", False))
     return {
         "rel": r.rel,
-        "link": trial_url(r.rel),
+        "link": live_url(r.rel) if live else trial_url(r.rel),
+        "live": live,
         "status": r.status,
         "error": r.error,
         "note": duplicate_note(r),
+        "outcome": outcome(e) if e is not None else None,
         "entry": {k: e.get(k) for k in ROW_FIELDS} if e is not None else None,
     }
 
@@ -357,36 +356,3 @@ def trial_facts(trial: Trial) -> dict[str, Any]:
     if clock is not None:
         out["clock"] = clock
     return out
-
-
-def trial_urls(rel: str) -> dict[str, str]:
-    q = quote(rel)
-    return {
-        "mcap": f"/files/{q}",
-        "csv": f"/api/trials/{q}/telemetry.csv",
-        "json": f"/api/trials/{q}",
-        "frame": f"/api/trials/{q}/frame",
-    }
-
-
-def trial_page(rel: str, d: dict[str, Any], plots: Mapping[str, str]) -> dict[str, Any]:
-    """The trial page's data from its detail (as `/api/trials/<file>`) and its plots."""
-    e = d.get("trial")
-    frames = d.get("camera_frames")
-    link = d.get("link")
-    return {
-        "name": rel,
-        "status": d["status"],
-        "error": d.get("error"),
-        "urls": trial_urls(rel),
-        "entry": e or None,
-        "meta": [(k, e.get(k)) for k in contract.TRIAL_KEYS] if e else [],
-        "metrics": [(k, e.get(k)) for k in METRIC_ROWS] if e else [],
-        "warnings": e.get("warnings", []) if e else [],
-        "plots": [(key, title, plots[key]) for key, title in PLOTS if plots.get(key)],
-        "camera": {"frames": frames, "duration_s": d.get("duration_s") or 0.0} if frames else None,
-        "link": {**link, **d.get("clock", {})} if link else None,
-        "events": d.get("events") or [],
-        "note": d.get("note"),
-        "plot_errors": sorted((d.get("plot_errors") or {}).items()),
-    }

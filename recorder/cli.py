@@ -148,6 +148,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "write an .rrd file, or a rerun+http:// URL (the view can drop updates, "
         "the trial file never does)",
     )
+    ap.add_argument(
+        "--foxglove",
+        type=int,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="serve the trial live to Foxglove or Lichtblick over foxglove.websocket.v1 on "
+        "ws://127.0.0.1:PORT (8765 when PORT is left out; same topics and schemas as the "
+        "file; a slow client misses messages, the trial file never does)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no live status line")
     return ap.parse_args(argv)
 
@@ -195,6 +205,8 @@ def validate(a: argparse.Namespace) -> None:
         raise ConfigError(f"--robot-marker-id must be 0-49 (DICT_4X4_50), not {a.robot_marker_id}")
     if a.seed is not None and a.seed < 0:
         raise ConfigError(f"--seed must be >= 0, not {a.seed}")
+    if a.foxglove is not None and not 1 <= a.foxglove <= 65535:
+        raise ConfigError(f"--foxglove PORT must be 1-65535, not {a.foxglove}")
     _writable_dir("--out", a.out)
     if a.file is not None:
         if a.file.is_dir():
@@ -245,6 +257,7 @@ def options(a: argparse.Namespace) -> RecordOptions:
         camera_height_cm=a.camera_height_cm,
         marker_height_cm=a.marker_height_cm,
         rerun=a.rerun,
+        foxglove=a.foxglove,
         px_per_cm=a.px_per_cm,
     )
 

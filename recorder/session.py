@@ -77,6 +77,7 @@ class RecordOptions:
     marker_height_cm: float | None = None  # enables the marker height/lean correction
     px_per_cm: float | None = None
     rerun: str | None = None  # live Rerun view: spawn, serve, PATH.rrd or a rerun+http URL
+    foxglove: int | None = None  # Foxglove live view on 127.0.0.1:PORT (analysis/foxglove_live.py)
     trial_id: str | None = None  # None: a fresh uuid4 for this recording
     campaign: str = ""  # the campaign plan's name (twip-record --campaign)
 

@@ -44,6 +44,7 @@ LAZY_IMPORTS = (
     "lz4.frame",
     "google.protobuf.descriptor_pb2",
     "foxglove_schemas_protobuf.CompressedImage_pb2",
+    "foxglove",
 )
 UNIT_TESTS = ("tests/test_protocol.py", "tests/test_metrics.py", "tests/test_writer.py")
 IN_CI = os.environ.get("CI", "").lower() not in ("", "0", "false", "no")

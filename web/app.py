@@ -23,7 +23,7 @@ from fastapi.staticfiles import StaticFiles
 
 from analysis.metrics import MetricParams
 from recorder.errors import ConfigError
-from web import api, pages
+from web import api, live, pages
 from web.cache import TrialCache
 from web.security import Guard, token_problem
 
@@ -49,6 +49,7 @@ def create_app(
     app.state.cache = TrialCache(root, params)
     app.include_router(api.router)
     app.include_router(pages.router)
+    app.include_router(live.router)  # /live/{file} and /api/live/{file} (web/live.py)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     app.add_middleware(Guard, token=token)
     return app

@@ -40,6 +40,7 @@
     plan = m.plan && m.plan.waypoints_cm && m.plan.waypoints_cm.length ? m.plan : plan;
     arena = m.arena && m.arena.width_cm ? m.arena : arena;
     if (plan) document.getElementById("live-mission").hidden = false;
+    else document.getElementById("live-target").textContent = "No mission in this trial: the path only.";
   });
   es.addEventListener("telemetry", (e) => {
     const batch = JSON.parse(e.data);
@@ -129,6 +130,12 @@
     return [g, w, h];
   }
 
+  function niceStep(raw) { // 1, 2 or 5 times a power of ten
+    const p = Math.pow(10, Math.floor(Math.log10(raw)));
+    const f = raw / p;
+    return (f <= 1 ? 1 : f <= 2 ? 2 : f <= 5 ? 5 : 10) * p;
+  }
+
   function plot(id, series, fixed) {
     const c = document.getElementById(id);
     const [g, w, h] = setup(c);
@@ -144,10 +151,10 @@
     const x = (t) => L + ((t - left) / (right - left)) * (w - L - R);
     const y = (v) => T + (1 - (v - lo) / (hi - lo)) * (h - T - B);
     g.strokeStyle = "#ccc"; g.fillStyle = "#555"; g.font = "11px system-ui,sans-serif"; g.lineWidth = 1;
-    for (let i = 0; i <= 4; i++) {
-      const v = lo + ((hi - lo) * i) / 4;
+    const step = niceStep((hi - lo) / 4);
+    for (let v = Math.ceil(lo / step) * step; v <= hi; v += step) {
       g.beginPath(); g.moveTo(L, y(v)); g.lineTo(w - R, y(v)); g.stroke();
-      g.fillText(v.toFixed(Math.abs(hi - lo) < 10 ? 1 : 0), 2, y(v) + 4);
+      g.fillText(Number(v.toFixed(6)).toString(), 2, y(v) + 4);
     }
     if (t0 !== null) {
       const first = Math.ceil((left - t0) / 5000) * 5;
@@ -201,9 +208,9 @@
       last = ts;
       plot("live-pitch", [{ key: "pitch", color: "#1f77b4", width: 1.5, dash: [] }], null);
       plot("live-pwm", [
-        { key: "left", color: "#1f77b4", width: 2, dash: [] },
-        { key: "right", color: "#d62728", width: 1.5, dash: [6, 4] },
-      ], [-260, 260]);
+        { key: "left", color: "#6baed6", width: 4, dash: [] },
+        { key: "right", color: "#b30000", width: 1.5, dash: [7, 5] },
+      ], [-255, 255]);
       drawPath();
       showFrame();
     }

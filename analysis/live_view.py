@@ -12,7 +12,10 @@ does.
 Timeline `robot_time`: the robot's own clock (unwrapped millis) in seconds
 from the first telemetry sample, as in the analysis; camera frames, commands
 and host events are placed on it through the recorder's clock estimate
-(items that arrive before the first telemetry sample wait for it).
+(items that arrive before the first telemetry sample wait for it). Camera
+frames are JPEG images or, with `--camera-codec h264`, the recorded H.264
+stream itself (Rerun's VideoStream; after a dropped update the view resumes
+at the next keyframe).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import contextlib
 import multiprocessing as mp
 import queue
 import sys
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -52,6 +56,7 @@ def _view_main(target: str, recording_id: str | None, q: Any, ready: Any) -> Non
     except Exception as e:
         ready.put(("error", f"{type(e).__name__}: {e}"))
         return
+    video_codec_sent = False
     while True:
         item = q.get()
         kind = item[0]
@@ -68,10 +73,18 @@ def _view_main(target: str, recording_id: str | None, q: Any, ready: Any) -> Non
                 _, entity, t, text = item
                 rec.set_time(TIMELINE, duration=t)
                 rec.log(entity, rr.TextLog(text))
+            elif kind == "video":
+                _, t, sample, key = item
+                if not video_codec_sent:
+                    video_codec_sent = True
+                    rec.log("camera/image", rr.VideoStream(codec=rr.VideoCodec.H264), static=True)
+                rec.set_time(TIMELINE, duration=t)
+                rec.log("camera/image", rr.VideoStream.from_fields(sample=sample, is_keyframe=key))
             elif kind == "frame":
                 _, t, jpeg, markers, path = item
                 rec.set_time(TIMELINE, duration=t)
-                rec.log("camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+                if jpeg is not None:
+                    rec.log("camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
                 strips, labels = marker_strips(markers)
                 rec.log(
                     "camera/image/markers",
@@ -131,6 +144,8 @@ class LiveView:
         self.dropped = 0
         self.offered = 0
         self.closed = False
+        self._video_lock = threading.Lock()
+        self._video_gap = True  # until the first keyframe
 
     # ------------------------------------------------------------------ offers
     def _offer(self, item: Item) -> None:
@@ -163,10 +178,21 @@ class LiveView:
     def text(self, entity: str, ns: int, text: str) -> None:
         self._later(ns, lambda t: ("text", entity, t, text))
 
+    def video(self, ns: int, sample: bytes, keyframe: bool) -> None:
+        """One H.264 access unit (from the encoder's thread). After a dropped one, the
+        stream waits for the next keyframe: a viewer cannot decode across a gap."""
+        with self._video_lock:
+            if self._video_gap and not keyframe:
+                self.dropped += 1
+                return
+            before = self.dropped
+            self._later(ns, lambda t: ("video", t, sample, keyframe))
+            self._video_gap = self.dropped > before
+
     def frame(
         self,
         ns: int,
-        jpeg: bytes,
+        jpeg: bytes | None,
         markers: list[dict[str, Any]],
         robot_px: tuple[float, float] | None,
     ) -> None:

@@ -222,7 +222,7 @@ def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:
     path = Path(path)
 
     def want(topic: str) -> bool:
-        return topic != contract.CAMERA_IMAGE_TOPIC and (topics is None or topic in topics)
+        return topic not in contract.CAMERA_TOPICS and (topics is None or topic in topics)
 
     try:
         scan = scan_file(str(path), want)
@@ -248,8 +248,8 @@ def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:
     frames: dict[str, pd.DataFrame] = {}
     camera = 0
     for cid, ch in scan.channels.items():
-        if ch.topic == contract.CAMERA_IMAGE_TOPIC:
-            camera = scan.counts.get(cid, 0)
+        if ch.topic in contract.CAMERA_TOPICS:  # JPEG images or H.264 video: frames
+            camera += scan.counts.get(cid, 0)
             continue
         if ch.message_encoding != contract.JSON_ENCODING or not scan.data.get(cid):
             continue

@@ -7,7 +7,7 @@ it plottable. The layout (shared with the recorder's live view, `analysis.live_v
 |---|---|---|
 | `robot/pitch_deg` | Scalars | `/robot/telemetry` |
 | `robot/pwm/left`, `robot/pwm/right` | Scalars | `/robot/telemetry` |
-| `camera/image` | EncodedImage (JPEG) | `/camera/image` |
+| `camera/image` | EncodedImage (JPEG) or VideoStream (H.264) | `/camera/image` or `/camera/video` |
 | `camera/image/markers` | LineStrips2D (outlines, labelled with ids) | `/ccu/markers` |
 | `camera/image/path` | LineStrips2D (the robot's path so far, px) | `/ccu/pose` |
 | `camera/image/ideal` | LineStrips2D (the plan, static, px) | `plan` + `arena` metadata |
@@ -113,38 +113,55 @@ def _robot_t(trial: Trial, pub: np.ndarray) -> np.ndarray:
 
 
 def _export_frames(rr: Any, rec: Any, trial: Trial) -> int:
+    """Camera frames on `camera/image`: JPEG as EncodedImage, H.264 as VideoStream."""
     if not trial.camera_frames:
         return 0
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
 
-    blobs: list[bytes] = []
-    pubs: list[int] = []
+    from recorder.mcapscan import Scan
+    from recorder.video import is_keyframe
 
-    def sink(_cid: int, _log: int, pub: int, data: memoryview) -> None:
-        msg = CompressedImage()
+    scan = Scan()
+    batches: dict[str, tuple[list[bytes], list[int]]] = {
+        contract.CAMERA_IMAGE_TOPIC: ([], []),
+        contract.CAMERA_VIDEO_TOPIC: ([], []),
+    }
+    video_started = [False]
+    sent = [0]
+
+    def sink(cid: int, _log: int, pub: int, data: memoryview) -> None:
+        topic = scan.channels[cid].topic
+        msg = CompressedVideo() if topic == contract.CAMERA_VIDEO_TOPIC else CompressedImage()
         msg.ParseFromString(bytes(data))
+        blobs, pubs = batches[topic]
         blobs.append(bytes(msg.data))
         pubs.append(pub)
         if len(blobs) >= 300:  # bounded memory: send in batches
-            flush()
+            flush(topic)
 
-    def flush() -> None:
+    def flush(topic: str) -> None:
+        blobs, pubs = batches[topic]
         if not blobs:
             return
         t = _robot_t(trial, np.array(pubs, dtype=np.int64))
         t = np.where(np.isnan(t), _extrapolate(trial, np.array(pubs)), t)
-        rec.send_columns(
-            "camera/image",
-            indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-            columns=rr.EncodedImage.columns(blob=blobs, media_type=["image/jpeg"] * len(blobs)),
-        )
+        idx = [rr.TimeColumn(TIMELINE, duration=t)]
+        if topic == contract.CAMERA_VIDEO_TOPIC:
+            if not video_started[0]:  # the codec once, static (Rerun's advice)
+                video_started[0] = True
+                rec.log("camera/image", rr.VideoStream(codec=rr.VideoCodec.H264), static=True)
+            cols = rr.VideoStream.columns(sample=blobs, is_keyframe=[is_keyframe(b) for b in blobs])
+        else:
+            cols = rr.EncodedImage.columns(blob=blobs, media_type=["image/jpeg"] * len(blobs))
+        rec.send_columns("camera/image", indexes=idx, columns=cols)
         sent[0] += len(blobs)
         blobs.clear()
         pubs.clear()
 
-    sent = [0]
-    scan_file(str(trial.path), want=lambda tp: tp == contract.CAMERA_IMAGE_TOPIC, sink=sink)
-    flush()
+    scan_file(str(trial.path), want=lambda tp: tp in batches, sink=sink, scan=scan)
+    for topic in batches:
+        flush(topic)
     return sent[0]
 
 

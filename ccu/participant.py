@@ -12,6 +12,7 @@ from typing import Any
 from ccu.runner import Ccu, CcuConfig, CcuStats
 from recorder.camera import FrameSource
 from recorder.plugins import WORLD_MARKER_HEIGHT, TrialContext
+from recorder.video import Sample, VideoRecorder
 
 LINK_STALE_NS = 500_000_000  # no telemetry for this long: the failsafe holds S
 
@@ -23,6 +24,7 @@ class CcuParticipant:
         self.ctx = ctx
         self.source = source
         self.ccu: Ccu | None = None
+        self.video: VideoRecorder | None = None
 
     @classmethod
     def for_trial(cls, ctx: TrialContext) -> CcuParticipant | None:
@@ -50,6 +52,20 @@ class CcuParticipant:
             last = rec.state.last_telemetry_ns
             return last is not None and time.time_ns() - last < LINK_STALE_NS
 
+        if getattr(o, "camera_codec", "jpeg") == "h264":
+            view = rec.view
+
+            def to_view(s: Sample) -> None:
+                if view is not None:
+                    view.video(s.capture_ns, s.data, s.keyframe)
+
+            self.video = VideoRecorder(
+                rec.writer,
+                fps=float(getattr(self.source, "fps", 30.0) or 30.0),
+                on_sample=to_view if view is not None else None,
+                on_behind=lambda text: rec.trial_event("note", text, time.time_ns()),
+            )
+            rec.camera_stats = self.video.stats
         self.ccu = Ccu(
             self.source,
             rec,
@@ -58,6 +74,7 @@ class CcuParticipant:
             ctx.mission,
             pitch=lambda: rec.state.last_pitch_deg,
             link_ok=link_ok,
+            video=self.video,
         )
         self.ccu.start()
 
@@ -76,6 +93,8 @@ class CcuParticipant:
     def stop(self) -> None:
         if self.ccu is not None:
             self.ccu.stop()
+        if self.video is not None:  # drained before the file is finished
+            self.video.close()
 
     def result(self) -> CcuStats | None:
         return self.ccu.stats if self.ccu is not None else None
@@ -88,8 +107,19 @@ class CcuParticipant:
         return (
             f"camera: {st.frames} frames processed, robot seen in {st.robot_seen}, "
             f"median {med:.1f} ms per frame, {st.dropped} dropped, {len(st.commands)} "
-            f"commands, {st.failsafe_stops} failsafe stops"
+            f"commands, {st.failsafe_stops} failsafe stops" + self._video_summary()
         )
+
+    def _video_summary(self) -> str:
+        v = self.video
+        if v is None:
+            return ""
+        text = f"; H.264: {v.encoded} frames, {v.bytes / 1e6:.1f} MB"
+        if v.dropped:
+            text += f", {v.dropped} not recorded (the encoder was behind)"
+        if v.error is not None:
+            text += f", encoder failed: {v.error}"
+        return text
 
     def __enter__(self) -> CcuParticipant:
         return self

@@ -3,7 +3,8 @@
 Runs in its own thread beside the recorder's telemetry loop and shares only
 the thread-safe trial writer and a link-write callback, so vision never
 stalls the telemetry path. Per frame: `/camera/image` (protobuf
-foxglove.CompressedImage with the capture time), `/ccu/markers`, `/ccu/pose`;
+foxglove.CompressedImage with the capture time; with H.264 the frame goes to
+`recorder.video.VideoRecorder` for `/camera/video` instead), `/ccu/markers`, `/ccu/pose`;
 with a mission also `/ccu/target` and `/ccu/command`, `waypoint_reached`
 trial events, and the failsafe (`S`, source `failsafe`) when the robot's
 marker is unseen for 0.5 s or frames stop arriving.
@@ -26,6 +27,7 @@ from ccu.vision import ArenaCalibration, Detector, calibrate, robot_pose
 from recorder import contract
 from recorder.core import TrialRecorder
 from recorder.errors import CameraError
+from recorder.video import VideoRecorder
 
 
 def _image_schema() -> bytes:
@@ -98,8 +100,10 @@ class Ccu:
         pitch: Callable[[], float | None] = lambda: None,
         link_ok: Callable[[], bool] = lambda: True,
         clock: Callable[[], float] = time.monotonic,
+        video: VideoRecorder | None = None,
     ) -> None:
         self.source = source
+        self.video = video  # H.264: frames go to its encoder thread, not /camera/image
         self.rec = rec
         self.send = send
         self.cfg = config or CcuConfig()
@@ -117,13 +121,14 @@ class Ccu:
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        rec.writer.register_raw_channel(
-            contract.CAMERA_IMAGE_TOPIC,
-            contract.CAMERA_SCHEMA_NAME,
-            "protobuf",
-            _image_schema(),
-            "protobuf",
-        )
+        if video is None:
+            rec.writer.register_raw_channel(
+                contract.CAMERA_IMAGE_TOPIC,
+                contract.CAMERA_SCHEMA_NAME,
+                "protobuf",
+                _image_schema(),
+                "protobuf",
+            )
         if mission is not None:
             rec.writer.metadata(contract.META_PLAN, mission.plan_metadata())
 
@@ -223,10 +228,15 @@ class Ccu:
             self.stats.latency_ms.append(decision_ms)
         # recording after the decision: the command is never behind the disk
         jpeg = item.jpeg
-        if jpeg is None:
-            ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
-            jpeg = buf.tobytes() if ok else b""
-        w.write_bytes(contract.CAMERA_IMAGE_TOPIC, encode_image(jpeg, ns), ns, ns)
+        if self.video is not None:  # encoded on its own thread; never waits
+            self.video.submit(image, ns)
+            jpeg = None  # the live view shows the video stream
+        else:
+            if jpeg is None:
+                q = [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality]
+                ok, buf = cv2.imencode(".jpg", image, q)
+                jpeg = buf.tobytes() if ok else b""
+            w.write_bytes(contract.CAMERA_IMAGE_TOPIC, encode_image(jpeg, ns), ns, ns)
         w.write(
             contract.MARKERS.name,
             {"frame_time_ns": ns, "markers": [m.as_dict() for m in markers]},

@@ -142,7 +142,9 @@ class RenderSource(ThreadedSource):
 
     kind = "sim"
 
-    def __init__(self, render: Callable[[], tuple[np.ndarray, bytes]], fps: float = 30.0) -> None:
+    def __init__(
+        self, render: Callable[[], tuple[np.ndarray, bytes | None]], fps: float = 30.0
+    ) -> None:
         self._render = render
         self.fps = fps
         super().__init__("twip-simcam")

@@ -116,6 +116,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "opens: a device index, a video file, a URL (http://127.0.0.1:P/stream.mjpg)",
     )
     ap.add_argument(
+        "--camera-codec",
+        choices=("jpeg", "h264"),
+        default="h264",
+        help="how camera frames are stored: h264 (default; /camera/video, "
+        "foxglove.CompressedVideo, ~30x smaller) or jpeg (/camera/image, one JPEG per frame); "
+        "the CCU tracks every raw frame either way",
+    )
+    ap.add_argument(
         "--mission",
         type=Path,
         help="mission file (TOML or JSON, docs/ccu.md): the CCU drives the robot "
@@ -237,6 +245,7 @@ def options(a: argparse.Namespace) -> RecordOptions:
         file=a.file,
         status=False if a.quiet else None,
         camera=a.camera,
+        camera_codec=a.camera_codec,
         mission=a.mission,
         arena_w_cm=a.arena_cm[0],
         arena_h_cm=a.arena_cm[1],

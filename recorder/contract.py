@@ -256,6 +256,29 @@ SIM_TRUTH = Topic(
 )
 CAMERA_IMAGE_TOPIC: Final = "/camera/image"
 CAMERA_SCHEMA_NAME: Final = "foxglove.CompressedImage"
+CAMERA_VIDEO_TOPIC: Final = "/camera/video"  # --camera-codec h264
+CAMERA_VIDEO_SCHEMA_NAME: Final = "foxglove.CompressedVideo"
+CAMERA_TOPICS: Final = (CAMERA_IMAGE_TOPIC, CAMERA_VIDEO_TOPIC)
+CAMERA_CODECS: Final = ("jpeg", "h264")  # jpeg: /camera/image; h264: /camera/video
+CAMERA_STATS = Topic(
+    "/camera/stats",
+    "twip.CameraStats",
+    _obj(
+        {
+            "codec": {"enum": ["h264"]},
+            "frames": {**_INT, "description": "frames the CCU tracked and handed on"},
+            "recorded": {**_INT, "description": "frames encoded and written"},
+            "dropped": {**_INT, "description": "frames not recorded: the encoder was behind"},
+            "queued": {**_INT, "description": "frames waiting for the encoder"},
+            "bytes": {**_INT, "description": "H.264 bytes written"},
+            "keyframes": _INT,
+            "encode_cpu_ms": {**_NUM, "description": "the encoder thread's CPU time"},
+            "error": {**_STR, "description": "why the encoder stopped, if it did"},
+        },
+        ["codec", "frames", "recorded", "dropped", "queued", "bytes"],
+    ),
+    "camera encoder counters (H.264 only), cumulative, with the link stats",
+)
 
 JSON_TOPICS: Final[dict[str, Topic]] = {
     t.name: t
@@ -272,6 +295,7 @@ JSON_TOPICS: Final[dict[str, Topic]] = {
         COMMAND,
         TRIAL_EVENT,
         SIM_TRUTH,
+        CAMERA_STATS,
     )
 }
 

@@ -9,6 +9,7 @@ produce the same files by the same code.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -80,6 +81,8 @@ class TrialRecorder:
         self.reconnects = 0
         self._next_stats_ns: int | None = None
         self._next_sync_ns: int | None = None
+        # the camera encoder's counters (recorder.video.VideoRecorder.stats), when recording H.264
+        self.camera_stats: Callable[[], dict[str, Any]] | None = None
 
     # ------------------------------------------------------------------ input
     def attach_view(self, view: Any) -> None:
@@ -149,6 +152,8 @@ class TrialRecorder:
         msg["connected"] = self.connected
         msg["reconnects"] = self.reconnects
         self.writer.write(contract.LINK_STATS.name, msg, host_ns, host_ns)
+        if self.camera_stats is not None:
+            self.writer.write(contract.CAMERA_STATS.name, self.camera_stats(), host_ns, host_ns)
 
     # ------------------------------------------------------------------ host side
     def trial_event(

@@ -68,6 +68,7 @@ class RecordOptions:
     status: bool | None = None  # None: only on a TTY
     extra_metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     camera: str = "none"  # none, a camera plug-in's name (sim), or what OpenCV opens
+    camera_codec: str = "h264"  # how frames are stored: h264 (/camera/video) or jpeg
     mission: Path | None = None
     arena_w_cm: float = 244.0
     arena_h_cm: float = 244.0

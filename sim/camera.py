@@ -240,17 +240,31 @@ def view_of(x_m: float, y_m: float, yaw_rad: float, pitch_rad: float, pl: Placem
     return RobotView(x, y, pl.heading_deg - math.degrees(yaw_rad), math.degrees(pitch_rad))
 
 
-def robot_renderer(
+def robot_frames(
     get_robot: Callable[[], object], camera: OverheadCamera, pl: Placement
-) -> Callable[[], tuple[np.ndarray, bytes]]:
-    """A render function for `recorder.camera.RenderSource` from a live `SimRobot`."""
+) -> Callable[[], np.ndarray]:
+    """Raw BGR frames of a live `SimRobot` (for a recorder storing H.264: no JPEG needed)."""
     from sim import kernel as K
 
-    def render() -> tuple[np.ndarray, bytes]:
+    def render() -> np.ndarray:
         x = get_robot().x  # type: ignore[attr-defined]
         frame, _ = camera.render(
             view_of(float(x[K.X_M]), float(x[K.Y_M]), float(x[K.PSI]), float(x[K.TH]), pl)
         )
+        return frame
+
+    return render
+
+
+def robot_renderer(
+    get_robot: Callable[[], object], camera: OverheadCamera, pl: Placement
+) -> Callable[[], tuple[np.ndarray, bytes]]:
+    """A render function for `recorder.camera.RenderSource` from a live `SimRobot`:
+    each frame and its JPEG, as an MJPEG camera delivers them."""
+    frames = robot_frames(get_robot, camera, pl)
+
+    def render() -> tuple[np.ndarray, bytes]:
+        frame = frames()
         return frame, camera.encode(frame)
 
     return render

@@ -10,7 +10,7 @@ from __future__ import annotations
 from recorder.camera import RenderSource
 from recorder.errors import ConfigError
 from recorder.plugins import WORLD_MARKER_HEIGHT, WORLD_ROBOT, TrialContext
-from sim.camera import OverheadCamera, Placement, Scene, robot_renderer
+from sim.camera import OverheadCamera, Placement, Scene, robot_frames, robot_renderer
 
 
 def SimCameraSource(spec: str, ctx: TrialContext) -> RenderSource:
@@ -33,4 +33,7 @@ def SimCameraSource(spec: str, ctx: TrialContext) -> RenderSource:
     scene = Scene(targets=targets, robot_marker_cm=ctx.options.marker_size_cm)
     cam = OverheadCamera(scene=scene)
     ctx.world[WORLD_MARKER_HEIGHT] = cam.scene.robot_marker_height_cm
-    return RenderSource(robot_renderer(robot, cam, pl))
+    if getattr(ctx.options, "camera_codec", "jpeg") == "jpeg":
+        return RenderSource(robot_renderer(robot, cam, pl))
+    raw = robot_frames(robot, cam, pl)  # stored as H.264: the encoder takes the raw frame
+    return RenderSource(lambda: (raw(), None))

@@ -19,7 +19,6 @@ from urllib.parse import quote
 
 import numpy as np
 import pandas as pd
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from markupsafe import Markup
 
 from analysis.loader import Trial, load_trial
@@ -28,8 +27,7 @@ from analysis.plots import path_figure, pitch_figure, pwm_figure, svg
 from analysis.report import analyse
 from recorder import contract
 from recorder.errors import TrialFileError
-from recorder.mcapscan import scan_file
-from web import views
+from web import frames, views
 from web.cache import TrialCache, collapse, finite, one_line
 
 log = logging.getLogger("twip.web")
@@ -152,7 +150,7 @@ def _publish_ns_at(tel: pd.DataFrame, t_s: float) -> float:
 
 
 def nearest_frame(p: Path, t_s: float) -> bytes | None:
-    """The JPEG of the camera frame nearest robot time `t_s` (one pass, O(1) memory)."""
+    """The camera frame nearest robot time `t_s` as a JPEG, either codec (web/frames.py)."""
     try:
         tel = load_trial(p, {contract.TELEMETRY.name}).telemetry
         if tel.empty or not math.isfinite(t_s):
@@ -161,20 +159,8 @@ def nearest_frame(p: Path, t_s: float) -> bytes | None:
     except Exception as e:  # no time axis: no frame
         log_unexpected(e, p)
         return None
-    best: list[Any] = [math.inf, None]
-
-    def sink(_cid: int, _log: int, pub_ns: int, data: memoryview) -> None:
-        d = abs(pub_ns - target)
-        if d < best[0]:
-            best[0], best[1] = d, bytes(data)
-
     try:
-        scan_file(str(p), want=lambda topic: topic == contract.CAMERA_IMAGE_TOPIC, sink=sink)
-        if best[1] is None:
-            return None
-        msg = CompressedImage()
-        msg.ParseFromString(best[1])
-        return bytes(msg.data) or None
+        return frames.frame_near(p, int(target))
     except Exception as e:  # an unreadable frame is no frame
         log_unexpected(e, p)
         return None

@@ -1,7 +1,10 @@
 # twip firmware: the TWIP/1 link library, its host test, and the reference sketch.
 #   make host-test   g++ build of the library + the shared vectors test
 #   make sketch      avr-gcc build of twip_robot.ino for the ATmega328P (Nano), with its size
-# Needs: g++; gcc-avr, avr-libc, arduino-core-avr (Debian) for the sketch.
+#   make fil         the firmware-in-the-loop harness (fil/): libsimavr, an MPU6050 on TWI,
+#                    lockstep with the simulator's physics (twip-sim serve --firmware ELF)
+# Needs: g++; gcc-avr, avr-libc, arduino-core-avr (Debian) for the sketch; gcc,
+# libsimavr-dev and pkg-config for the harness.
 
 ARDUINO ?= /usr/share/arduino/hardware/arduino/avr
 MCU ?= atmega328p
@@ -23,7 +26,18 @@ CORE_C := $(wildcard $(CORE)/*.c) $(WIRE)/utility/twi.c
 CORE_CXX := $(wildcard $(CORE)/*.cpp) $(WIRE)/Wire.cpp
 CORE_OBJ := $(patsubst %,$(BUILD)/core/%.o,$(notdir $(CORE_C) $(CORE_CXX)))
 
-.PHONY: host-test sketch sim-demo clean
+.PHONY: host-test sketch fil sim-demo clean
+
+# libsimavr's flags from pkg-config; Debian's simavr.pc names libelf (libelf-dev) as a
+# private requirement, so without that package pkg-config fails: fall back to its paths
+SIMAVR_CFLAGS := $(shell pkg-config --cflags simavr 2>/dev/null || echo -I/usr/include/simavr)
+SIMAVR_LIBS := $(shell pkg-config --libs simavr 2>/dev/null || echo -lsimavr)
+
+fil: $(BUILD)/twip_fil
+$(BUILD)/twip_fil: fil/twip_fil.c fil/mpu6050.c fil/mpu6050.h
+	@mkdir -p $(BUILD)
+	gcc -std=gnu11 -O2 -Wall -Wextra -Werror -Ifil $(SIMAVR_CFLAGS) -o $@ fil/twip_fil.c \
+		fil/mpu6050.c $(SIMAVR_LIBS) -lm
 
 # a bare-metal TWIP/1 demo for simavr (see sim_demo/simavr_bridge.py)
 sim-demo: $(BUILD)/uart_demo.elf

@@ -15,9 +15,19 @@
 static const uint32_t TWIP_BAUD = 9600;  // HC-05 default; 115200 allows 200 Hz telemetry
 static const uint8_t PIN_ENA = 5, PIN_IN1 = 7, PIN_IN2 = 8;   // left motor (PWM on D5)
 static const uint8_t PIN_ENB = 6, PIN_IN3 = 9, PIN_IN4 = 10;  // right motor (PWM on D6)
-static const uint8_t MPU_ADDR = 0x68;
+// wheel encoders: channel A on an external-interrupt pin, B read for the direction
+static const uint8_t PIN_ENC_LA = 2, PIN_ENC_LB = 4;   // left: A on INT0
+static const uint8_t PIN_ENC_RA = 3, PIN_ENC_RB = 12;  // right: A on INT1
+static const uint8_t MPU_ADDR = 0x68;  // MPU6050 mounted X forward, Y left, Z up
 static const uint16_t TELEMETRY_PERIOD_MS = 40;  // 25 Hz fits 9600 bit/s
 static const float TIP_DEG = 45.0f;
+// Control period, fixed: 1.1 ms (909 Hz). One cycle takes ~16600 of the
+// ATmega's cycles at 16 MHz (measured under simavr: the float library ~55 %,
+// the I2C read and its interrupts ~20 %), so 1 kHz does not fit; the gains
+// below are the 1 kHz design, which at 909 Hz has the same closed-loop poles
+// to within a percent (docs/hardware.md).
+static const uint16_t LOOP_US = 1100;
+static const float DT = LOOP_US * 1e-6f;
 
 static twip_link_t link;
 static char frame[TWIP_FRAME_MAX];
@@ -28,35 +38,54 @@ static void send(size_t n) {
   if (n) Serial.write(reinterpret_cast<const uint8_t *>(frame), n);
 }
 
+// ---------------------------------------------------------------- encoders
+// Each edge of channel A counts one step, its sign from channel B (A != B
+// after the edge: forward). 1400 counts per wheel revolution.
+static volatile int32_t enc_left = 0, enc_right = 0;
+// (direct pin reads: LA = PD2, LB = PD4, RA = PD3, RB = PB4; digitalRead is ~60 cycles)
+static void isr_left() { enc_left += (!(PIND & _BV(2)) != !(PIND & _BV(4))) ? 1 : -1; }
+static void isr_right() { enc_right += (!(PIND & _BV(3)) != !(PINB & _BV(4))) ? 1 : -1; }
+
+static void encoders(int32_t *l, int32_t *r) {
+  noInterrupts();
+  *l = enc_left;
+  *r = enc_right;
+  interrupts();
+}
+
 // ---------------------------------------------------------------- sensors
 struct Imu {
   float ax, az, gyro_dps;
 };
 
+static void mpu_write(uint8_t reg, uint8_t v) {
+  Wire.beginTransmission(MPU_ADDR);
+  Wire.write(reg);
+  Wire.write(v);
+  Wire.endTransmission();
+}
+
 static void mpu_init() {
   Wire.begin();
   Wire.setClock(400000);
-  Wire.beginTransmission(MPU_ADDR);
-  Wire.write(0x6B);  // PWR_MGMT_1: wake up
-  Wire.write(0x00);
-  Wire.endTransmission();
-  Wire.beginTransmission(MPU_ADDR);
-  Wire.write(0x1A);  // CONFIG: DLPF 44 Hz
-  Wire.write(0x03);
-  Wire.endTransmission();
+  mpu_write(0x6B, 0x00);  // PWR_MGMT_1: wake up
+  mpu_write(0x1A, 0x03);  // CONFIG: DLPF 44 Hz
 }
 
 static Imu mpu_read() {
   Wire.beginTransmission(MPU_ADDR);
   Wire.write(0x3B);
   Wire.endTransmission(false);
-  Wire.requestFrom(MPU_ADDR, (uint8_t)14);
-  int16_t raw[7];
-  for (uint8_t i = 0; i < 7; i++) raw[i] = (int16_t)((Wire.read() << 8) | Wire.read());
+  Wire.requestFrom(MPU_ADDR, (uint8_t)12);  // ACCEL_XOUT_H .. GYRO_YOUT_L (no GYRO_Z)
+  int16_t raw[6];
+  for (uint8_t i = 0; i < 6; i++) {
+    uint8_t hi = Wire.read(), lo = Wire.read();  // in this order: high byte first
+    raw[i] = (int16_t)((hi << 8) | lo);
+  }
   Imu m;
-  m.ax = raw[0] / 16384.0f;       // g, forward axis
-  m.az = raw[2] / 16384.0f;       // g, up axis
-  m.gyro_dps = raw[5] / 131.0f;   // deg/s about the wheel axis
+  m.ax = raw[0] / 16384.0f;       // g, forward axis (X)
+  m.az = raw[2] / 16384.0f;       // g, up axis (Z)
+  m.gyro_dps = raw[5] * (1.0f / 131.0f);  // deg/s about Y (left): + = pitching forward
   return m;
 }
 
@@ -74,7 +103,7 @@ struct Kalman {
     p01 -= dt * p11;
     p10 -= dt * p11;
     p11 += q_bias * dt;
-    float s = p00 + r, k0 = p00 / s, k1 = p10 / s, y = acc_deg - angle;
+    float inv_s = 1.0f / (p00 + r), k0 = p00 * inv_s, k1 = p10 * inv_s, y = acc_deg - angle;
     angle += k0 * y;
     bias += k1 * y;
     float a = p00, b = p01;
@@ -89,25 +118,90 @@ static Kalman kalman;
 
 // ---------------------------------------------------------------- USER CODE: controller
 // State feedback on duty, u = -K x with x = [position error (m), velocity
-// error (m/s), pitch (rad), pitch rate (rad/s)]; K from sim/lqr.py for the
-// paper's robot. Position and velocity need encoders: wire yours in here.
-static const float K[4] = {-26.9f, -23.7f, -29.9f, -2.72f};
+// error (m/s), pitch (rad), pitch rate (rad/s)]: the discrete LQR sim/lqr.py
+// designs for the nominal robot at 1 kHz (Q = diag(1000, 300, 300, 3), R = 1),
+// the same law and estimator the simulator's firmware model runs
+// (docs/hardware.md). Position and velocity from the wheel encoders and the
+// pitch (the wheel turns relative to the body); the drive commands move a
+// reference with an acceleration limit; a heading loop on the encoder
+// difference keeps the robot straight and turns it on L / R.
+static const float K[4] = {-26.8537f, -23.7416f, -29.9244f, -2.72317f};
+static const float WHEEL_R = 0.021f, TRACK_W = 0.130f;  // m
+static const float RAD_PER_COUNT = 6.2831853f / 1400.0f;
+// the loop fits its 1 ms only without float divisions (~500 cycles each): reciprocals
+static const float INV_DT = 1.0f / DT, INV_TRACK_W = 1.0f / TRACK_W;
+static const float V_DRIVE = 0.10f, A_DRIVE = 0.4f, POS_ERR_MAX = 0.30f;  // m/s, m/s^2, m
+static const float TURN_RATE = 60.0f * 0.0174533f;  // rad/s on L / R
+static const float K_YAW = 2.0f, K_YAW_RATE = 0.15f;  // duty per rad, per rad/s
+
+static int16_t to_pwm(float duty) {  // -1..1 to -255..255, rounded half away from zero
+  float v = constrain(255.0f * duty, -255.0f, 255.0f);
+  return (int16_t)(v >= 0 ? v + 0.5f : v - 0.5f);
+}
+
+struct Ctl {
+  float cnt_prev = 0, v_est = 0, x_ref = 0, v_ref = 0, psi_ref = 0, psi_prev = 0, yaw_rate = 0;
+};
+static Ctl ctl;
 
 static void controller(float pitch_deg, float rate_dps, int16_t *pwm_l, int16_t *pwm_r) {
-  float x_err = 0, v_err = 0;  // from your encoders and the drive reference
-  float u = -(K[0] * x_err + K[1] * v_err + K[2] * pitch_deg * 0.0174533f +
-              K[3] * rate_dps * 0.0174533f);
-  float turn = drive == 'L' ? -0.15f : (drive == 'R' ? 0.15f : 0.0f);
-  float l = constrain(u - turn, -1.0f, 1.0f), r = constrain(u + turn, -1.0f, 1.0f);
-  *pwm_l = (int16_t)(255 * l);
-  *pwm_r = (int16_t)(255 * r);
+  int32_t c_l, c_r;
+  encoders(&c_l, &c_r);
+  float th = pitch_deg * 0.0174533f, rate = rate_dps * 0.0174533f;
+  float avg = 0.5f * (float)(c_l + c_r);
+  float d_avg = avg - ctl.cnt_prev;
+  ctl.cnt_prev = avg;
+  // constants folded: every float multiply is ~130 cycles
+  float pos = avg * (WHEEL_R * RAD_PER_COUNT) + WHEEL_R * th;
+  float v_raw = d_avg * (WHEEL_R * RAD_PER_COUNT * INV_DT) + WHEEL_R * rate;
+  ctl.v_est += (DT / 0.02f) * (v_raw - ctl.v_est);
+  float psi = (float)(c_r - c_l) * (WHEEL_R * RAD_PER_COUNT * INV_TRACK_W);
+  ctl.yaw_rate += (DT / 0.02f) * ((psi - ctl.psi_prev) * INV_DT - ctl.yaw_rate);
+  ctl.psi_prev = psi;
+  // references from the last drive command
+  float v_tgt = drive == 'F' ? V_DRIVE : (drive == 'B' ? -V_DRIVE : 0.0f);
+  float psi_rate = drive == 'L' ? TURN_RATE : (drive == 'R' ? -TURN_RATE : 0.0f);
+  ctl.v_ref += constrain(v_tgt - ctl.v_ref, -A_DRIVE * DT, A_DRIVE * DT);
+  ctl.x_ref += ctl.v_ref * DT;
+  ctl.psi_ref += psi_rate * DT;
+  float e_x = constrain(pos - ctl.x_ref, -POS_ERR_MAX, POS_ERR_MAX);
+  if (fabs(pos - ctl.x_ref) > POS_ERR_MAX) ctl.x_ref = pos - e_x;  // anti-windup
+  float u = -(K[0] * e_x + K[1] * (ctl.v_est - ctl.v_ref) + K[2] * th + K[3] * rate);
+  float yaw = K_YAW * (ctl.psi_ref - psi) - K_YAW_RATE * ctl.yaw_rate;
+  *pwm_l = to_pwm(u - yaw);
+  *pwm_r = to_pwm(u + yaw);
 }
 
 // ---------------------------------------------------------------- motors
-static void motor(uint8_t en, uint8_t in_a, uint8_t in_b, int16_t pwm) {
-  digitalWrite(in_a, pwm >= 0 ? HIGH : LOW);
-  digitalWrite(in_b, pwm >= 0 ? LOW : HIGH);
-  analogWrite(en, (uint8_t)min(abs(pwm), 255));
+// What digitalWrite / analogWrite do, as direct register writes: the Arduino
+// calls cost ~100 cycles each, and the 1 kHz loop has 16000 in all (I2C
+// ~3600, estimator and controller most of the rest). Direction: IN1 D7 = PD7,
+// IN2 D8 = PB0, IN3 D9 = PB1, IN4 D10 = PB2; PWM: D5 = OC0B, D6 = OC0A
+// (timer0 fast PWM, as analogWrite sets it; 0 and 255 are plain pin levels).
+static void pwm_out(volatile uint8_t *ocr, uint8_t com, uint8_t pin_bit, uint8_t v) {
+  if (v == 0) {
+    TCCR0A &= ~com;
+    PORTD &= ~pin_bit;
+  } else if (v == 255) {
+    TCCR0A &= ~com;
+    PORTD |= pin_bit;
+  } else {
+    *ocr = v;
+    TCCR0A |= com;
+  }
+}
+
+static void motors(int16_t l, int16_t r) {
+  uint8_t oldsreg = SREG;
+  noInterrupts();
+  uint8_t pd = PORTD & ~_BV(7), pb = PORTB & ~(_BV(0) | _BV(1) | _BV(2));
+  if (l >= 0) pd |= _BV(7); else pb |= _BV(0);
+  if (r >= 0) pb |= _BV(1); else pb |= _BV(2);
+  PORTD = pd;
+  PORTB = pb;
+  SREG = oldsreg;
+  pwm_out(&OCR0B, _BV(COM0B1), _BV(5), (uint8_t)min(abs(l), 255));
+  pwm_out(&OCR0A, _BV(COM0A1), _BV(6), (uint8_t)min(abs(r), 255));
 }
 
 // ---------------------------------------------------------------- commands
@@ -136,21 +230,23 @@ void setup() {
   Serial.begin(TWIP_BAUD);
   const uint8_t pins[] = {PIN_ENA, PIN_IN1, PIN_IN2, PIN_ENB, PIN_IN3, PIN_IN4};
   for (uint8_t p : pins) pinMode(p, OUTPUT);
+  const uint8_t enc_pins[] = {PIN_ENC_LA, PIN_ENC_LB, PIN_ENC_RA, PIN_ENC_RB};
+  for (uint8_t p : enc_pins) pinMode(p, INPUT_PULLUP);
+  attachInterrupt(digitalPinToInterrupt(PIN_ENC_LA), isr_left, CHANGE);
+  attachInterrupt(digitalPinToInterrupt(PIN_ENC_RA), isr_right, CHANGE);
   mpu_init();
   twip_link_init(&link, TWIP_BAUD);
   send(twip_event(&link, frame, millis(), "BOOT", "twip_robot reference firmware"));
 }
 
 void loop() {
-  static uint32_t last_us = micros(), last_tel_ms = 0;
-  uint32_t now_us = micros();
-  if (now_us - last_us < 1000) return;  // 1 kHz
-  float dt = (now_us - last_us) * 1e-6f;
-  last_us = now_us;
+  static uint32_t next_us = micros(), last_tel_ms = 0;
+  if ((int32_t)(micros() - next_us) < 0) return;
+  next_us += LOOP_US;  // fixed period: a late cycle does not shift the next ones
 
   Imu m = mpu_read();
-  float acc_deg = atan2(m.ax, m.az) * 57.2958f;
-  float pitch = kalman.update(acc_deg, m.gyro_dps, dt);
+  float acc_deg = atan2(-m.ax, m.az) * 57.2958f;
+  float pitch = kalman.update(acc_deg, m.gyro_dps, DT);
   float rate = m.gyro_dps - kalman.bias;
 
   int16_t pwm_l = 0, pwm_r = 0;
@@ -159,8 +255,7 @@ void loop() {
     send(twip_event(&link, frame, millis(), "TIP", "pitch past 45 deg, motors cut"));
   }
   if (!motors_cut) controller(pitch, rate, &pwm_l, &pwm_r);
-  motor(PIN_ENA, PIN_IN1, PIN_IN2, pwm_l);
-  motor(PIN_ENB, PIN_IN3, PIN_IN4, pwm_r);
+  motors(pwm_l, pwm_r);
 
   while (Serial.available()) {
     twip_cmd_t c = twip_command((uint8_t)Serial.read());

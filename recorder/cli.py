@@ -110,6 +110,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     ap.add_argument("--seed", type=int, help="--port sim: random seed of the simulated trial")
     ap.add_argument(
+        "--firmware",
+        type=Path,
+        metavar="ELF",
+        help="--port sim: run this sketch under simavr in the loop instead of the Python "
+        "firmware model (make -C firmware sketch fil)",
+    )
+    ap.add_argument(
         "--camera",
         default="none",
         help="overhead camera: none, sim (with --port sim), or what cv2.VideoCapture "
@@ -195,6 +202,12 @@ def validate(a: argparse.Namespace) -> None:
         raise ConfigError(f"--robot-marker-id must be 0-49 (DICT_4X4_50), not {a.robot_marker_id}")
     if a.seed is not None and a.seed < 0:
         raise ConfigError(f"--seed must be >= 0, not {a.seed}")
+    if a.firmware is not None and a.port != "sim":
+        raise ConfigError(
+            "--firmware needs --port sim (for twip-sim serve --firmware, record its pty instead)"
+        )
+    if a.firmware is not None and not a.firmware.is_file():
+        raise ConfigError(f"--firmware {a.firmware}: no such file")
     _writable_dir("--out", a.out)
     if a.file is not None:
         if a.file.is_dir():
@@ -234,6 +247,7 @@ def options(a: argparse.Namespace) -> RecordOptions:
         robot_id=a.robot_id,
         duration=a.duration,
         seed=a.seed,
+        firmware=a.firmware,
         file=a.file,
         status=False if a.quiet else None,
         camera=a.camera,

@@ -64,6 +64,7 @@ class RecordOptions:
     source: str | None = None
     duration: float | None = None
     seed: int | None = None
+    firmware: Path | None = None  # --port sim: the sketch's ELF, run under simavr in the loop
     file: Path | None = None
     status: bool | None = None  # None: only on a TTY
     extra_metadata: dict[str, dict[str, str]] = field(default_factory=dict)

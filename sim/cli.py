@@ -8,16 +8,23 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from recorder.errors import ConfigError, LinkError, os_reason
 from sim.params import CONTROLLERS
 from sim.scenarios import SCENARIOS
 
+if TYPE_CHECKING:
+    from sim.robot import SimRobot, TrialSetup
+
 EPILOG = """\
 examples:
   twip-sim serve --scenario speed_bump --payload-g 20     prints the pty path to record
   twip-sim serve --tcp 7000                               record with --port socket://127.0.0.1:7000
+  twip-sim serve --firmware firmware/build/twip_robot.elf --scenario speed_bump --payload-g 20
+                                                          the real sketch under simavr, in the loop
   twip-record --port /dev/pts/5 --scenario speed_bump --payload-g 20
   twip-sim matrix --out trials/ --trials 5 --seed 1
 """
@@ -47,6 +54,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "for each recorder that opens the link",
     )
     _trial_args(s)
+    s.add_argument(
+        "--firmware",
+        type=Path,
+        metavar="ELF",
+        help="run this sketch (make -C firmware sketch fil) on a simulated ATmega328P in "
+        "lockstep with the physics, in place of the Python firmware model: its UART is the "
+        "link, its baud and telemetry rate are its own",
+    )
     s.add_argument("--link", type=Path, help="also make this symlink to the pty (stable path)")
     s.add_argument(
         "--tcp",
@@ -126,6 +141,11 @@ def validate(a: argparse.Namespace) -> None:
             raise ConfigError(f"--t0-ms must be >= 0, not {a.t0_ms}")
         _port("--tcp", a.tcp)
         _port("--camera-port", a.camera_port)
+        if a.firmware is not None:
+            firmware_conflicts(a.controller, a.baud, a.telemetry_hz, a.t0_ms, a.clock_drift_ppm)
+            from sim.fil import check_firmware
+
+            check_firmware(a.firmware)
         for opt, path in (("--link", a.link), ("--sent-log", a.sent_log)):
             if path is not None and not path.parent.is_dir():
                 raise ConfigError(f"{opt} {path}: the folder {path.parent} does not exist")
@@ -152,6 +172,24 @@ def validate(a: argparse.Namespace) -> None:
                 raise ConfigError(f"{opt}: unknown {bad or given!r} (known: {', '.join(known)})")
 
 
+def firmware_conflicts(
+    controller: str, baud: int, telemetry_hz: float, t0_ms: int = 0, drift_ppm: float = 0.0
+) -> None:
+    """With --firmware the sketch is the controller, sets its baud and clock: refuse the rest."""
+    for opt, given, default in (
+        ("--controller", controller, "lqr"),
+        ("--baud", baud, 9600),
+        ("--telemetry-hz", telemetry_hz, 25.0),
+        ("--t0-ms", t0_ms, 0),
+        ("--clock-drift-ppm", drift_ppm, 0.0),
+    ):
+        if given != default:
+            raise ConfigError(
+                f"{opt} does not apply with --firmware: the sketch sets its own "
+                "(controller, baud, telemetry rate, clock)"
+            )
+
+
 def serve(a: argparse.Namespace) -> int:
     from sim.live import LiveSim, PtyEndpoint, TcpEndpoint, warm_up_kernel
     from sim.robot import SimRobot, TrialSetup
@@ -172,7 +210,15 @@ def serve(a: argparse.Namespace) -> int:
         clock_drift_ppm=a.clock_drift_ppm,
         script=not a.no_script,
     )
-    robot = SimRobot(setup)
+    make_robot: Callable[[TrialSetup], SimRobot] = SimRobot
+    if a.firmware is not None:
+        from sim.fil import check_firmware
+        from sim.fil_kernel import warm_up
+        from sim.fil_robot import make_robot as fil_factory
+
+        warm_up()
+        make_robot = fil_factory(check_firmware(a.firmware))
+    robot = make_robot(setup)
     try:
         endpoint: PtyEndpoint | TcpEndpoint = (
             TcpEndpoint(a.tcp) if a.tcp is not None else PtyEndpoint(a.link, hold_slave=False)
@@ -192,6 +238,7 @@ def serve(a: argparse.Namespace) -> int:
         fault_seed=a.seed,
         arm_on_attach=True,
         announce=lambda line: print(f"twip-sim: {line}", file=sys.stderr, flush=True),
+        make_robot=make_robot,
     )
     stop = threading.Event()
 
@@ -217,8 +264,9 @@ def serve(a: argparse.Namespace) -> int:
     print(f"twip-sim: robot on {endpoint.port}", flush=True)
     if mjpeg is not None:
         print(f"twip-sim: camera on {mjpeg.url}", flush=True)
+    who = f"firmware {a.firmware.name} under simavr" if a.firmware else a.controller
     print(
-        f"twip-sim: {a.scenario}, {a.controller}, {a.payload_g:g} g, seed {a.seed}, "
+        f"twip-sim: {a.scenario}, {who}, {a.payload_g:g} g, seed {a.seed}, "
         f"{a.baud} bit/s (kernel ready in {compile_s:.1f} s); balancing idle until a "
         "recorder opens the link; Ctrl-C to stop",
         file=sys.stderr,
@@ -227,6 +275,7 @@ def serve(a: argparse.Namespace) -> int:
     try:
         sim.run(a.duration)
     finally:
+        sim.close_robots()
         endpoint.close()
         if mjpeg is not None:
             mjpeg.close()

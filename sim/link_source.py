@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import queue
 import time
+from collections.abc import Callable
 from typing import Any
 
 from recorder import contract
@@ -40,10 +41,21 @@ class SimLinkSource:
             seed=o.seed if o.seed is not None else int(time.time()) % 100000,
             baud=o.baud,
         )
-        self.robot = SimRobot(setup)
+        make_robot: Callable[[TrialSetup], SimRobot] = SimRobot
+        fw = getattr(o, "firmware", None)
+        if fw is not None:  # the sketch under simavr in place of the Python firmware model
+            from sim.cli import firmware_conflicts
+            from sim.fil import check_firmware
+            from sim.fil_kernel import warm_up
+            from sim.fil_robot import make_robot as fil_factory
+
+            firmware_conflicts(o.controller, o.baud, 25.0)
+            warm_up()
+            make_robot = fil_factory(check_firmware(fw))
+        self.robot = make_robot(setup)
         self._truth: queue.Queue[dict[str, float]] = queue.Queue()
         self.endpoint = PtyEndpoint()
-        self.live = LiveSim(self.robot, self.endpoint, truth=self._truth)
+        self.live = LiveSim(self.robot, self.endpoint, truth=self._truth, make_robot=make_robot)
         self.port = self.endpoint.path
         self.default_duration_s: float | None = self.robot.scenario.duration_s
         self.max_mission_s: float | None = self.robot.scenario.duration_s

@@ -34,7 +34,7 @@ from typing import IO
 import numpy as np
 
 from sim import kernel as K
-from sim.robot import SimRobot
+from sim.robot import SimRobot, TrialSetup
 
 
 def warm_up_kernel() -> float:
@@ -197,8 +197,10 @@ class LiveSim:
         truth: queue.Queue[dict[str, float]] | None = None,
         arm_on_attach: bool = False,
         announce: Callable[[str], None] | None = None,
+        make_robot: Callable[[TrialSetup], SimRobot] = SimRobot,
     ) -> None:
         self.setup = robot.setup
+        self.make_robot = make_robot  # each new robot (re-arm, reboot): its own firmware
         self.robot = robot
         self.endpoint = endpoint
         self.sent_log = sent_log
@@ -224,7 +226,12 @@ class LiveSim:
             self._next, self.robot = robot, self._idle_robot()
 
     def _idle_robot(self) -> SimRobot:
-        return SimRobot(replace(self.setup, script=False))
+        return self.make_robot(replace(self.setup, script=False))
+
+    def _replace(self, new: SimRobot) -> None:
+        old, self.robot = self.robot, new
+        if old is not new:
+            old.close()
 
     def reboot(self) -> None:
         """Power-cycle the simulated robot: millis() and seq restart, BOOT is sent."""
@@ -238,7 +245,7 @@ class LiveSim:
             if self.armed:
                 self.announce(f"recorder replaced at t = {self.robot.t_s:.1f} s")
             self._generation = gen
-            self.robot = self._next or SimRobot(self.setup)
+            self._replace(self._next or self.make_robot(self.setup))
             self._next = None
             self.armed = True
             self.recordings += 1
@@ -257,8 +264,9 @@ class LiveSim:
                 "idle until the next recorder attaches"
             )
             self.armed = False
-            self.robot = self._idle_robot()
-            self._next = SimRobot(self.setup)
+            self._replace(self._idle_robot())
+            if self._next is None:
+                self._next = self.make_robot(self.setup)
             return time.monotonic()
         return start
 
@@ -357,7 +365,7 @@ class LiveSim:
                     start = self._follow_link(start)
                 if self._reboot.is_set():
                     self._reboot.clear()
-                    self.robot = SimRobot(replace(self.setup, t0_ms=0, script=False))
+                    self._replace(self.make_robot(replace(self.setup, t0_ms=0, script=False)))
                     self.reboots += 1
                     start = time.monotonic()
                     self.epoch_ns = time.time_ns()
@@ -381,3 +389,9 @@ class LiveSim:
         self.stop_event.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
+        self.close_robots()
+
+    def close_robots(self) -> None:
+        for r in (self.robot, self._next):
+            if r is not None:
+                r.close()

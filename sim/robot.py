@@ -380,6 +380,9 @@ class SimRobot:
             }
         )
 
+    def close(self) -> None:
+        """Release what the robot holds (the firmware harness, for `sim.fil_robot`)."""
+
     def pop_truth(self) -> list[dict[str, float]]:
         out = list(self.truth)
         self.truth.clear()

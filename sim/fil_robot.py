@@ -1,0 +1,149 @@
+"""The simulated robot with its firmware in the loop: the sketch under simavr, the physics here.
+
+`FilRobot` is a `SimRobot` whose firmware is the real sketch: per 1 ms
+physics step the harness (`sim.fil`) runs the ATmega328P for 16000 cycles
+with the MPU6050 holding the step's sensor values, reads the motor duty off
+the timer and port registers, and returns the UART's bytes; the physics then
+integrates the step with that duty. Everything the Python firmware model does
+(estimator, controller, telemetry, acks, events) is the sketch's: the commands
+(the operator's script or the link's) travel into its UART at its baud, and
+its frames come back out. The world stays here: ground, payload, sensor
+physics and noise, the same seed's trial-to-trial variation. The gripper and
+arm are part of the world too: G / O / U / D move the payload as in the model.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim import kernel as K
+from sim.fil import F_CPU_HZ, FirmwareHarness, FirmwareInfo
+from sim.fil_kernel import imu, step
+from sim.params import G, RobotParams
+from sim.robot import BLOCK_STEPS, Emitted, SimRobot, TrialSetup
+
+# quadrature states per wheel revolution: the sketch counts each edge of channel A,
+# 2 states per count, so its 1400 counts per revolution are the model's
+QUAD_PER_REV = 2 * RobotParams().enc_cpr
+
+
+@dataclass
+class FilStats:
+    steps: int = 0
+    twi_reads: int = 0
+    mpu_awake: bool = False
+    mpu_config: int = 0
+
+
+class FilRobot(SimRobot):
+    def __init__(
+        self, setup: TrialSetup, fw: FirmwareInfo, params: RobotParams | None = None
+    ) -> None:
+        self.fw = fw
+        self._rx = bytearray()
+        self._line = bytearray()
+        self.stats = FilStats()
+        super().__init__(setup, params)
+        # the virtual MPU6050 applies the DLPF its CONFIG register selects: no filter here
+        self.p[K.P_ACC_LP] = 1e9
+        self.p[K.P_MOTORS_ON] = 1.0
+        self._cycles = round(F_CPU_HZ * self.params.dt)
+        self._quad = QUAD_PER_REV / (2 * math.pi)
+        imu(self.x, self.p, self.path.gamma, self.path.kappa, np.zeros(K.NOISE_COLS))
+        self.harness = FirmwareHarness(fw)
+
+    # the firmware sends its own BOOT, acks, events and telemetry
+    def _event(self, code: str, text: str = "", t_s: float | None = None) -> None:
+        return
+
+    def metadata(self) -> dict[str, str]:
+        md = super().metadata()
+        md["firmware"] = self.fw.name
+        md["firmware_sha256"] = self.fw.sha256
+        md["firmware_harness"] = "simavr atmega328p 16 MHz, lockstep 1 ms"
+        return md
+
+    def command(self, c: str) -> None:
+        """A command byte for the robot: into the sketch's UART; the arm and gripper move here."""
+        if not c or len(c) != 1:
+            return
+        self._rx += c.encode("ascii", "replace")
+        x, pr = self.x, self.params
+        if c == "G" and not self.gripped:
+            self.gripped = True
+        elif c == "O" and self.gripped:
+            self.gripped = False
+            x[K.MP_TGT] = 0.0
+        elif c == "U" and not self.arm_up:
+            self.arm_up = True
+            if self.gripped and pr.payload_g > 0:
+                x[K.MP_TGT] = pr.payload_kg
+                self.lift_time_s = self.t_s
+        elif c == "D" and self.arm_up:
+            self.arm_up = False
+            x[K.MP_TGT] = 0.0
+
+    def _lockstep(self, nz: np.ndarray) -> None:
+        x = self.x
+        r = self.harness.step(
+            self._cycles,
+            (float(x[K.ACCX]) / G, 0.0, float(x[K.ACCZ]) / G),  # chip X forward, Y left, Z up
+            (0.0, float(x[K.GYRO_MEAS]), math.degrees(float(x[K.PSID]))),
+            (math.floor(x[K.PHI_L] * self._quad), math.floor(x[K.PHI_R] * self._quad)),
+            bytes(self._rx),
+        )
+        self._rx.clear()
+        # the duty the sketch set during this step drives the next one
+        step(x, self.p, self.path.gamma, self.path.kappa, nz)
+        x[K.PWM_L] = 255.0 * r.duty_left
+        x[K.PWM_R] = 255.0 * r.duty_right
+        s = self.stats
+        s.steps += 1
+        s.twi_reads, s.mpu_awake, s.mpu_config = r.twi_reads, r.mpu_awake, r.mpu_config
+        if r.tx:
+            self._frames(r.tx)
+
+    def _frames(self, data: bytes) -> None:
+        """UART bytes into lines, each emitted when its last byte has left."""
+        for b in data:
+            self._line.append(b)
+            if b == 0x0A:
+                self._out.append(Emitted(self.t_s, bytes(self._line)))
+                self._line.clear()
+        if len(self._line) > 512:  # no line ending: pass the bytes on as they are
+            self._out.append(Emitted(self.t_s, bytes(self._line)))
+            self._line.clear()
+
+    def _block(self) -> None:
+        while self._script and self._script[0][0] <= self.t_s + 1e-9:
+            self.command(self._script.popleft()[1])
+        noise = self._rng.standard_normal((BLOCK_STEPS, K.NOISE_COLS))
+        for k in range(BLOCK_STEPS):
+            self._lockstep(noise[k])
+        self._check_events()
+        self._record_truth()
+
+    def _check_events(self) -> None:
+        """The physics' own facts: a fall is the world's; the firmware reports what it sees."""
+        x = self.x
+        if x[K.EV_TIP] >= 0:
+            self.tipped = True
+        if x[K.EV_LIFTOFF] >= 0 and not self.tipped:
+            self.tipped = True
+            x[K.CUT] = 1.0  # on its side: the wheels leave the ground
+
+    def close(self) -> None:
+        self.harness.close()
+
+
+def make_robot(fw: FirmwareInfo) -> Callable[[TrialSetup], SimRobot]:
+    """A `LiveSim` robot factory: each robot boots a fresh harness (an Arduino's reset)."""
+
+    def factory(setup: TrialSetup) -> SimRobot:
+        return FilRobot(setup, fw)
+
+    return factory

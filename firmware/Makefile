@@ -9,6 +9,7 @@
 ARDUINO ?= /usr/share/arduino/hardware/arduino/avr
 MCU ?= atmega328p
 F_CPU ?= 16000000L
+BAUD ?= 9600# the sketch's link speed (a different BAUD needs its own BUILD folder)
 BUILD ?= build
 CORE := $(ARDUINO)/cores/arduino
 VARIANT := $(ARDUINO)/variants/eightanaloginputs
@@ -73,7 +74,7 @@ $(BUILD)/twip_link.o: twip_link/twip_link.c twip_link/twip_link.h
 	avr-gcc $(AVR_CFLAGS) -c $< -o $@
 $(BUILD)/twip_robot.o: twip_robot/twip_robot.ino twip_link/twip_link.h
 	@mkdir -p $(BUILD)
-	avr-g++ $(AVR_CXXFLAGS) -x c++ -c $< -o $@
+	avr-g++ $(AVR_CXXFLAGS) -DBAUD=$(BAUD) -x c++ -c $< -o $@
 
 $(BUILD)/twip_robot.elf: $(BUILD)/twip_robot.o $(BUILD)/twip_link.o $(CORE_OBJ)
 	avr-gcc -mmcu=$(MCU) -Os -Wl,--gc-sections -o $@ $^ -lm

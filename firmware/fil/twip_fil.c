@@ -112,13 +112,32 @@ static int enc_b(int32_t q) { return (int)((q >> 1) & 1); }
 
 struct encoder {
     avr_irq_t *a, *b;
+    char port_a, port_b;
+    uint8_t bit_a, bit_b;
     int32_t q;
 };
 
+/* The encoders drive their pins harder than the sketch's pull-ups: each level
+ * is also the port's "external" value, or simavr would pull an input pin with
+ * its PORT bit set back to 1 on every PORT write (a false edge). */
+static avr_t *g_avr;
+static avr_ioport_external_t ext_d = {.name = 'D'}, ext_b = {.name = 'B'};
+
+static void pin_drive(char port, uint8_t bit, avr_irq_t *irq, int level) {
+    avr_ioport_external_t *e = port == 'D' ? &ext_d : &ext_b;
+    e->mask |= (uint8_t)(1u << bit);
+    if (level)
+        e->value |= (uint8_t)(1u << bit);
+    else
+        e->value &= (uint8_t)~(1u << bit);
+    avr_ioctl(g_avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(port), e);
+    avr_raise_irq(irq, (uint32_t)level);
+}
+
 static void enc_set(struct encoder *e, int32_t q) {
     e->q = q;
-    avr_raise_irq(e->a, enc_a(q));
-    avr_raise_irq(e->b, enc_b(q));
+    pin_drive(e->port_a, e->bit_a, e->a, enc_a(q));
+    pin_drive(e->port_b, e->bit_b, e->b, enc_b(q));
 }
 
 static int16_t motor_duty(const avr_t *avr, uint8_t com_bit, uint8_t ocr_addr, int en_pin_high,
@@ -179,11 +198,12 @@ int main(int argc, char **argv) {
     mpu6050_t mpu;
     mpu6050_init(avr, &mpu, 0x68);
 
+    g_avr = avr;
     struct encoder enc[2] = {
         {avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2),
-         avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 4), 0},
+         avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 4), 'D', 'D', 2, 4, 0},
         {avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 3),
-         avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 4), 0},
+         avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 4), 'D', 'B', 3, 4, 0},
     };
     enc_set(&enc[0], 0);
     enc_set(&enc[1], 0);

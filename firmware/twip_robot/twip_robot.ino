@@ -12,7 +12,12 @@
 #include "twip_link.h"
 
 // ---------------------------------------------------------------- wiring
-static const uint32_t TWIP_BAUD = 9600;  // HC-05 default; 115200 allows 200 Hz telemetry
+#ifndef BAUD
+#define BAUD 9600  // HC-05 default; 115200 allows 200 Hz telemetry (make BAUD=115200)
+#endif
+static const uint32_t TWIP_BAUD = BAUD;
+// at 38400 bit/s and up, telemetry carries the pitch rate and the encoder counts too
+static const bool FULL_TELEMETRY = TWIP_BAUD >= 38400;
 static const uint8_t PIN_ENA = 5, PIN_IN1 = 7, PIN_IN2 = 8;   // left motor (PWM on D5)
 static const uint8_t PIN_ENB = 6, PIN_IN3 = 9, PIN_IN4 = 10;  // right motor (PWM on D6)
 // wheel encoders: channel A on an external-interrupt pin, B read for the direction
@@ -21,12 +26,12 @@ static const uint8_t PIN_ENC_RA = 3, PIN_ENC_RB = 12;  // right: A on INT1
 static const uint8_t MPU_ADDR = 0x68;  // MPU6050 mounted X forward, Y left, Z up
 static const uint16_t TELEMETRY_PERIOD_MS = 40;  // 25 Hz fits 9600 bit/s
 static const float TIP_DEG = 45.0f;
-// Control period, fixed: 1.1 ms (909 Hz). One cycle takes ~16600 of the
-// ATmega's cycles at 16 MHz (measured under simavr: the float library ~55 %,
-// the I2C read and its interrupts ~20 %), so 1 kHz does not fit; the gains
-// below are the 1 kHz design, which at 909 Hz has the same closed-loop poles
-// to within a percent (docs/hardware.md).
-static const uint16_t LOOP_US = 1100;
+// Control period, fixed: 1.5 ms (667 Hz). One cycle of this loop takes
+// ~20800 of the ATmega's cycles at 16 MHz while balancing (1.3 ms, measured
+// under simavr: the float library ~60 %, the I2C read and its interrupts
+// ~17 %), so the simulator's 1 kHz does not fit; 1.5 ms leaves ~15 % margin.
+// The gains below are the 1 kHz design (docs/hardware.md: what that changes).
+static const uint16_t LOOP_US = 1500;
 static const float DT = LOOP_US * 1e-6f;
 
 static twip_link_t link;
@@ -268,6 +273,13 @@ void loop() {
   uint32_t now_ms = millis();
   if (now_ms - last_tel_ms >= TELEMETRY_PERIOD_MS && twip_may_send(&link, now_ms, 36)) {
     last_tel_ms = now_ms;
-    send(twip_telemetry(&link, frame, now_ms, (int32_t)(pitch * 100), pwm_l, pwm_r));
+    if (FULL_TELEMETRY) {
+      int32_t c_l, c_r;
+      encoders(&c_l, &c_r);
+      send(twip_telemetry_ext(&link, frame, now_ms, (int32_t)(pitch * 100), pwm_l, pwm_r,
+                              (int32_t)(rate * 10), c_l, c_r));
+    } else {
+      send(twip_telemetry(&link, frame, now_ms, (int32_t)(pitch * 100), pwm_l, pwm_r));
+    }
   }
 }

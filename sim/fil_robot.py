@@ -47,6 +47,8 @@ class FilRobot(SimRobot):
         self._rx = bytearray()
         self._line = bytearray()
         self.stats = FilStats()
+        self._world: list[tuple[float, str, str]] = []
+        self._contact_told = False
         super().__init__(setup, params)
         # the virtual MPU6050 applies the DLPF its CONFIG register selects: no filter here
         self.p[K.P_ACC_LP] = 1e9
@@ -130,11 +132,26 @@ class FilRobot(SimRobot):
     def _check_events(self) -> None:
         """The physics' own facts: a fall is the world's; the firmware reports what it sees."""
         x = self.x
+        if x[K.EV_CONTACT] >= 0 and not self._contact_told:
+            self._contact_told = True
+            self._world.append(
+                (float(x[K.EV_CONTACT]), "disturbance", "first contact with the obstacle")
+            )
         if x[K.EV_TIP] >= 0:
             self.tipped = True
         if x[K.EV_LIFTOFF] >= 0 and not self.tipped:
             self.tipped = True
             x[K.CUT] = 1.0  # on its side: the wheels leave the ground
+
+    def pop_world_events(self) -> list[tuple[float, str, str]]:
+        """(sim t, trial event kind, text) the world saw and the firmware cannot report.
+
+        The Python model sends the obstacle's first contact as a robot event
+        (`DISTURBANCE`); the sketch does not know it, so `twip-record --port sim`
+        records it as the simulator's `/trial/event` instead.
+        """
+        out, self._world = self._world, []
+        return out
 
     def close(self) -> None:
         self.harness.close()

@@ -69,6 +69,11 @@ class SimLinkSource:
         self.live.start()
 
     def poll(self, rec: TrialRecorder) -> None:
+        robot = self.live.robot
+        if self.live.armed and hasattr(robot, "pop_world_events"):  # firmware in the loop
+            for t_s, kind, text in robot.pop_world_events():
+                t_ns = self.live.epoch_ns + int(t_s * 1e9)
+                rec.trial_event(kind, f"{text} (simulator)", t_ns, t_robot_ms=robot.millis(t_s))
         while True:
             try:
                 tr = self._truth.get_nowait()

@@ -110,6 +110,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     ap.add_argument("--seed", type=int, help="--port sim: random seed of the simulated trial")
     ap.add_argument(
+        "--firmware",
+        type=Path,
+        metavar="ELF",
+        help="--port sim: run this sketch under simavr in the loop instead of the Python "
+        "firmware model (make -C firmware sketch fil)",
+    )
+    ap.add_argument(
         "--camera",
         default="none",
         help="overhead camera: none, sim (with --port sim), or what cv2.VideoCapture "
@@ -215,6 +222,12 @@ def validate(a: argparse.Namespace) -> None:
         raise ConfigError(f"--seed must be >= 0, not {a.seed}")
     if a.foxglove is not None and not 1 <= a.foxglove <= 65535:
         raise ConfigError(f"--foxglove PORT must be 1-65535, not {a.foxglove}")
+    if a.firmware is not None and a.port != "sim":
+        raise ConfigError(
+            "--firmware needs --port sim (for twip-sim serve --firmware, record its pty instead)"
+        )
+    if a.firmware is not None and not a.firmware.is_file():
+        raise ConfigError(f"--firmware {a.firmware}: no such file")
     _writable_dir("--out", a.out)
     if a.file is not None:
         if a.file.is_dir():
@@ -254,6 +267,7 @@ def options(a: argparse.Namespace) -> RecordOptions:
         robot_id=a.robot_id,
         duration=a.duration,
         seed=a.seed,
+        firmware=a.firmware,
         file=a.file,
         status=False if a.quiet else None,
         camera=a.camera,

@@ -80,6 +80,7 @@ FIELDS: Final[dict[str, Field]] = {
     "recovered": _f("Recovered", "recovered"),
     "finished": _f("File finished", "finished"),
     "failure": _t("Why not a success", "why"),
+    "outcome": _t("Result", "result"),  # success, or why not (`outcome()`)
     # the metrics (docs/metrics.md)
     "onset_s": _n("Disturbance onset", "s", 2, "onset"),
     "peak_pitch_deg": _n("Peak pitch", "°", 2, "peak"),

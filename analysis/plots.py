@@ -35,10 +35,11 @@ LEGEND_PT = 8.0
 WIDE_IN = 11.0  # the time plots' width in inches; the page scales the SVG to its width
 _save_lock = threading.Lock()
 _SIZE = re.compile(r'<svg([^>]*?) width="[^"]*" height="[^"]*"')
-# PWM per wheel: (column, label, colour, line style)
+# PWM per wheel: (column, label, colour, line style, width, opacity). Left is a broad pale
+# solid line under right's thin dashed one: where the two wheels agree, both stay visible.
 PWM_LINES = (
-    ("pwm_left", "PWM left", "#1f5fa8", "-"),
-    ("pwm_right", "PWM right", "#e07b00", "--"),
+    ("pwm_left", "PWM left", "#1f5fa8", "-", 2.4, 0.55),
+    ("pwm_right", "PWM right", "#e07b00", "--", 1.1, 1.0),
 )
 
 
@@ -132,8 +133,8 @@ def pwm_figure(trial: Trial, a: TrialResult, p: MetricParams) -> Figure:
     """PWM per wheel over robot time, with the lift and both windows shaded."""
     tel = trial.telemetry
     fig, ax = _axes((WIDE_IN, 2.6))
-    for col, name, colour, style in PWM_LINES:
-        ax.plot(tel["t_s"], tel[col], lw=1.0, color=colour, ls=style, label=name)
+    for col, name, colour, style, width, alpha in PWM_LINES:
+        ax.plot(tel["t_s"], tel[col], lw=width, color=colour, ls=style, alpha=alpha, label=name)
     if a.pwm is not None:
         tl = a.pwm.t_lift_s
         ax.axvline(tl, color="k", lw=1, label="payload lift")

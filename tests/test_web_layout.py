@@ -71,6 +71,8 @@ def test_trials_rows_are_one_line_and_speak_in_words(browser: Any, server: str) 
     assert n >= 16
     heights = [rows.nth(i).bounding_box()["height"] for i in range(n)]
     assert max(heights) <= 40, heights
+    table = page.locator("table#trials").bounding_box()
+    assert table["x"] + table["width"] <= WIDE["width"], table  # no sideways scrolling
     # the long note: cut to one line, the full text on hover
     cell = page.locator("table#trials td.note", has_text="a long note")
     assert cell.get_attribute("title") == LONG_NOTE

@@ -72,7 +72,7 @@ COLUMNS: tuple[tuple[str | None, str, bool], ...] = (
     ("controller", "controller", True),
     (None, "trial_index", False),
     ("status", "status", True),
-    ("success", "success", True),
+    ("success", "outcome", True),
     ("peak", "peak_pitch_deg", False),
     ("recovery", "recovery_s", False),
     (None, "pwm_loaded_increase_pct", False),
@@ -80,7 +80,7 @@ COLUMNS: tuple[tuple[str | None, str, bool], ...] = (
     (None, "notes", True),
 )
 # the report entry's fields the table shows
-ROW_FIELDS = tuple(f for _, f, _ in COLUMNS[1:] if f not in ("status", "file"))
+ROW_FIELDS = ("success", *(f for _, f, _ in COLUMNS[1:] if f not in ("status", "outcome")))
 SUCCESS = ("yes", "no")
 STATUSES = ("finished", "unfinished", "broken")
 SORT_PARAMS = ("sort", "order")

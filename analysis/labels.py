@@ -205,3 +205,20 @@ EVENT_WORDS: Final[dict[str, str]] = {
 def event_words(kind: str) -> str:
     """A trial event's kind as people read it ("payload_lift" → "payload lifted")."""
     return EVENT_WORDS.get(kind, kind.replace("_", " "))
+
+
+PAGE_ONLY: Final = ("outcome",)  # shown on the pages, not a key of the JSON
+
+
+def glossary(keys: tuple[str, ...] | None = None) -> str:
+    """A Markdown table of the fields (all, or `keys`): name, label, unit, format.
+
+    The dashboard's API description (/docs) carries it, so a reader of the JSON
+    knows what `pwm_loaded_increase_pct` is and in which unit.
+    """
+    kinds = {"num": "number", "count": "whole number", "flag": "true/false", "text": "text"}
+    rows = ["| field | label | unit | type |", "|---|---|---|---|"]
+    for k in keys or tuple(k for k in FIELDS if k not in PAGE_ONLY):
+        f = field(k)
+        rows.append(f"| `{k}` | {f.name} | {f.unit or ''} | {kinds[f.kind]} |")
+    return "\n".join(rows)

@@ -165,3 +165,12 @@ def test_pwm_left_and_right_are_told_apart_and_the_svg_is_page_wide() -> None:
     s = svg(fig)
     tag = s[: s.index(">")]
     assert 'width="100%"' in tag and "viewBox=" in tag and "height=" not in tag
+
+
+def test_the_api_description_explains_the_fields() -> None:
+    from web.app import create_app
+
+    text = create_app(SAMPLES).openapi()["info"]["description"]
+    assert "| `pwm_loaded_increase_pct` | PWM increase with load | % | number |" in text
+    assert "| `robot_reboots` | Robot reboots |  | whole number |" in text
+    assert "`outcome`" not in text  # a page's column, not a JSON key

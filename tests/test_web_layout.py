@@ -137,6 +137,7 @@ def test_api_pages_render_with_no_network(
     page.wait_for_selector(operation, timeout=30_000)
     text = page.inner_text("body")
     assert "/api/trials" in text and "twip dashboard API" in (page.title() + text)
+    assert "PWM increase with load" in text  # the field glossary of the API's description
     if path == "/docs":
         assert page.locator(".opblock").count() >= 5  # GET /api/trials, /api/conditions, ...
     else:

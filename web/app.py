@@ -21,6 +21,7 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
+from analysis.labels import glossary
 from analysis.metrics import MetricParams
 from recorder.errors import ConfigError
 from web import api, pages
@@ -42,7 +43,8 @@ def create_app(
     app = FastAPI(
         title="twip dashboard",
         version="1",
-        description="Trial summaries, conditions and plots of a folder of trial files.",
+        description="Trial summaries, conditions and plots of a folder of trial files.\n\n"
+        "The JSON keeps the field names; the pages show them as these labels:\n\n" + glossary(),
         docs_url=None,  # web/pages.py serves /docs with its own CSP
         redoc_url=None,
     )

@@ -12,9 +12,10 @@ from analysis.labels import label, outcome, show
 from analysis.report import LEGEND, finite, remarks
 
 _CSS = """
-body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}
-table{border-collapse:collapse;margin:.5em 0 1.5em}th,td{border:1px solid #ccc;
-padding:.25em .6em;text-align:right}th{background:#f3f3f3}td.l,th.l{text-align:left}
+body{font-family:system-ui,sans-serif;margin:2em;max-width:1300px;color:#222}
+table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:.92em}th,td{border:1px solid #ccc;
+padding:.25em .5em;text-align:right;vertical-align:bottom}td .warn{overflow-wrap:anywhere}
+th{background:#f3f3f3}td.l,th.l{text-align:left}
 .bad{color:#b00}.ok{color:#070}.warn{color:#8a5a00;font-size:.9em}svg{width:100%;height:auto}
 section.trial{border-top:1px solid #ddd;margin-top:1.5em;padding-top:.5em}
 details summary{cursor:pointer}code{background:#f6f6f6;padding:0 .2em}

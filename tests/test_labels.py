@@ -174,3 +174,19 @@ def test_the_api_description_explains_the_fields() -> None:
     assert "| `pwm_loaded_increase_pct` | PWM increase with load | % | number |" in text
     assert "| `robot_reboots` | Robot reboots |  | whole number |" in text
     assert "`outcome`" not in text  # a page's column, not a JSON key
+
+
+def test_the_trials_page_marks_a_live_trial_and_links_its_live_page() -> None:
+    from web.templating import environment
+
+    rows = [_row(LIFT, live=True), _row(TIPPED)]
+    html = (
+        environment()
+        .get_template("trials.html")
+        .render(title="x", **views.trials_page(rows, views.TrialQuery()))
+    )
+    live_row = next(ln for ln in html.split("<tr") if LIFT in ln)
+    assert "● live" in live_row and f"href='/live/{LIFT}'" in live_row
+    tipped_row = next(ln for ln in html.split("<tr") if TIPPED in ln)
+    assert "● live" not in tipped_row and f"href='/trial/{TIPPED}'" in tipped_row
+    assert re.search(r"tipped over at \d+\.\d\d s</td>", tipped_row)

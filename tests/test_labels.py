@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -167,10 +168,10 @@ def test_pwm_left_and_right_are_told_apart_and_the_svg_is_page_wide() -> None:
     assert 'width="100%"' in tag and "viewBox=" in tag and "height=" not in tag
 
 
-def test_the_api_description_explains_the_fields() -> None:
+def test_the_api_description_explains_the_fields(tmp_path: Path) -> None:
     from web.app import create_app
 
-    text = create_app(SAMPLES).openapi()["info"]["description"]
+    text = create_app(tmp_path).openapi()["info"]["description"]
     assert "| `pwm_loaded_increase_pct` | PWM increase with load | % | number |" in text
     assert "| `robot_reboots` | Robot reboots |  | whole number |" in text
     assert "`outcome`" not in text  # a page's column, not a JSON key

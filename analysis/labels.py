@@ -80,6 +80,7 @@ FIELDS: Final[dict[str, Field]] = {
     "recovered": _f("Recovered", "recovered"),
     "finished": _f("File finished", "finished"),
     "failure": _t("Why not a success", "why"),
+    "outcome": _t("Result", "result"),  # success, or why not (`outcome()`)
     # the metrics (docs/metrics.md)
     "onset_s": _n("Disturbance onset", "s", 2, "onset"),
     "peak_pitch_deg": _n("Peak pitch", "°", 2, "peak"),
@@ -204,3 +205,20 @@ EVENT_WORDS: Final[dict[str, str]] = {
 def event_words(kind: str) -> str:
     """A trial event's kind as people read it ("payload_lift" → "payload lifted")."""
     return EVENT_WORDS.get(kind, kind.replace("_", " "))
+
+
+PAGE_ONLY: Final = ("outcome",)  # shown on the pages, not a key of the JSON
+
+
+def glossary(keys: tuple[str, ...] | None = None) -> str:
+    """A Markdown table of the fields (all, or `keys`): name, label, unit, format.
+
+    The dashboard's API description (/docs) carries it, so a reader of the JSON
+    knows what `pwm_loaded_increase_pct` is and in which unit.
+    """
+    kinds = {"num": "number", "count": "whole number", "flag": "true/false", "text": "text"}
+    rows = ["| field | label | unit | type |", "|---|---|---|---|"]
+    for k in keys or tuple(k for k in FIELDS if k not in PAGE_ONLY):
+        f = field(k)
+        rows.append(f"| `{k}` | {f.name} | {f.unit or ''} | {kinds[f.kind]} |")
+    return "\n".join(rows)

@@ -25,6 +25,7 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
+from analysis.labels import glossary
 from analysis.metrics import MetricParams
 from recorder.errors import ConfigError
 from web import api, live, pages
@@ -67,7 +68,8 @@ def create_app(
         lifespan=lifespan,
         title="twip dashboard",
         version="1",
-        description="Trial summaries, conditions and plots of a folder of trial files.",
+        description="Trial summaries, conditions and plots of a folder of trial files.\n\n"
+        "The JSON keeps the field names; the pages show them as these labels:\n\n" + glossary(),
         docs_url=None,  # web/pages.py serves /docs with its own CSP
         redoc_url=None,
     )

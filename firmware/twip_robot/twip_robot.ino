@@ -177,6 +177,26 @@ static void controller(float pitch_deg, float rate_dps, int16_t *pwm_l, int16_t 
   *pwm_r = to_pwm(u + yaw);
 }
 
+// ---------------------------------------------------------------- USER CODE: disturbance
+// A DISTURBANCE event (once per boot, as the simulator's model reports the
+// obstacle's first contact) when the pitch leaves a 3 deg band around its
+// slow average (1 s) while the speed reference has been steady for 1 s: a
+// lean the controller did not ask for (a bump, a push), not a commanded start.
+static const float DISTURB_DEG = 3.0f, STEADY_S = 1.0f;
+static float pitch_avg = 0, steady_s = 0, v_ref_prev = 0;
+static bool disturb_told = false;
+
+static void watch_disturbance(float pitch) {
+  bool steady = ctl.v_ref == v_ref_prev;
+  v_ref_prev = ctl.v_ref;
+  steady_s = steady ? steady_s + DT : 0.0f;
+  if (!disturb_told && steady_s >= STEADY_S && fabs(pitch - pitch_avg) > DISTURB_DEG) {
+    disturb_told = true;
+    send(twip_event(&link, frame, millis(), "DISTURBANCE", "pitch left its band while cruising"));
+  }
+  pitch_avg += (DT / 1.0f) * (pitch - pitch_avg);
+}
+
 // ---------------------------------------------------------------- motors
 // What digitalWrite / analogWrite do, as direct register writes: the Arduino
 // calls cost ~100 cycles each, and the 1 kHz loop has 16000 in all (I2C
@@ -259,7 +279,10 @@ void loop() {
     motors_cut = true;
     send(twip_event(&link, frame, millis(), "TIP", "pitch past 45 deg, motors cut"));
   }
-  if (!motors_cut) controller(pitch, rate, &pwm_l, &pwm_r);
+  if (!motors_cut) {
+    controller(pitch, rate, &pwm_l, &pwm_r);
+    watch_disturbance(pitch);
+  }
   motors(pwm_l, pwm_r);
 
   while (Serial.available()) {

@@ -1,0 +1,281 @@
+"""Firmware in the loop: the real sketch under simavr (firmware/fil/) balancing the robot.
+
+Everything real: the sketch and the harness are built here with avr-gcc and gcc
+against libsimavr, the harness runs the ELF on a simulated ATmega328P, and the
+end-to-end tests record `twip-sim serve --firmware` through its pty and
+`twip-record --port sim --firmware` in process, then read the trial files.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from recorder.protocol import CommandAck, Decoder, RobotEvent, Telemetry
+
+from .conftest import ROOT, cli
+from .test_e2e_record import start_sim
+from .test_sim_serve import stop
+
+FW = ROOT / "firmware"
+HAVE_TOOLS = (
+    shutil.which("avr-gcc") is not None
+    and Path("/usr/share/arduino/hardware/arduino/avr/cores").is_dir()
+    and Path("/usr/include/simavr/sim_avr.h").is_file()
+    and shutil.which("gcc") is not None
+)
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not HAVE_TOOLS,
+        reason="gcc-avr, avr-libc, arduino-core-avr and libsimavr-dev are not installed "
+        "(.ci/run installs them)",
+    ),
+]
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Path]]:
+    """(sketch ELF, harness) built by `make -C firmware sketch fil` into a fresh folder."""
+    build = tmp_path_factory.mktemp("fil_build")
+    r = subprocess.run(
+        ["make", "-C", str(FW), f"BUILD={build}", "sketch", "fil"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    yield build / "twip_robot.elf", build / "twip_fil"
+
+
+@pytest.fixture
+def fil_env(env: dict[str, str], built: tuple[Path, Path]) -> dict[str, str]:
+    return {**env, "TWIP_FIL_HARNESS": str(built[1])}
+
+
+def run_harness(
+    harness: Path, elf: Path, steps: int, acc_g: tuple[float, float, float], rx_at: dict[int, bytes]
+) -> tuple[list[object], list[tuple[int, int]], bool, int]:
+    """Step the harness with fixed sensors: (decoded frames, duties per step, MPU awake, config)."""
+    import os
+
+    from sim.fil import FirmwareHarness, FirmwareInfo
+
+    os.environ["TWIP_FIL_HARNESS"] = str(harness)
+    try:
+        h = FirmwareHarness(FirmwareInfo(elf, ""))
+        dec = Decoder()
+        frames: list[object] = []
+        duties = []
+        r = None
+        for i in range(steps):
+            r = h.step(16000, acc_g, (0.0, 0.0, 0.0), (0, 0), rx_at.get(i, b""))
+            frames += dec.feed(r.tx)
+            duties.append((round(r.duty_left * 256), round(r.duty_right * 256)))
+        h.close()
+    finally:
+        del os.environ["TWIP_FIL_HARNESS"]
+    assert r is not None
+    return frames, duties, r.mpu_awake, r.mpu_config
+
+
+def test_the_sketch_reads_the_virtual_mpu6050_and_drives_the_motors(
+    built: tuple[Path, Path],
+) -> None:
+    """Held 5 deg forward, the sketch's pitch converges to 5 deg (I2C, scaling, axes) and it
+    drives forward to catch itself (duty off the timer registers, + = forward)."""
+    import math
+
+    elf, harness = built
+    th = math.radians(5.0)
+    # a static tilt forward: specific force in the chip's frame (X forward, Z up)
+    frames, duties, awake, config = run_harness(
+        harness, elf, 3000, (-math.sin(th), 0.0, math.cos(th)), {2000: b"S"}
+    )
+    assert awake and config == 3  # PWR_MGMT_1 woken, CONFIG = DLPF 44 Hz, as the sketch sets
+    tel = [f for f in frames if isinstance(f, Telemetry)]
+    assert isinstance(frames[0], RobotEvent) and frames[0].code == "BOOT"
+    assert 70 <= len(tel) <= 80  # 25 Hz for 3 s
+    late = [t.pitch_deg for t in tel if t.t_ms > 2500]
+    assert late and all(abs(p - 5.0) < 0.3 for p in late), late
+    assert all(d[0] > 0 and d[1] > 0 for d in duties[1500:])  # leaning forward: drive forward
+    acks = [f for f in frames if isinstance(f, CommandAck)]
+    assert [a.command for a in acks] == ["S"] and 1995 <= acks[0].t_ms <= 2010
+
+
+def record_serve(
+    tmp: Path, env: dict[str, str], elf: Path, scenario: str, payload: str, duration: float
+) -> tuple[Path, str]:
+    sim, port = start_sim(
+        tmp,
+        env,
+        "--firmware",
+        str(elf),
+        "--scenario",
+        scenario,
+        "--payload-g",
+        payload,
+        "--seed",
+        "1",
+    )
+    try:
+        r = subprocess.run(
+            [
+                *cli("twip-record"),
+                "--port",
+                port,
+                "--out",
+                str(tmp / "t"),
+                "--duration",
+                str(duration),
+                "--scenario",
+                scenario,
+                "--payload-g",
+                payload,
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=180,
+        )
+        assert r.returncode == 0, r.stderr
+    finally:
+        err = stop(sim)
+    (path,) = (tmp / "t").glob("*.mcap")
+    return path, err
+
+
+def topics(path: Path) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    with open(path, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages():
+            out.setdefault(ch.topic, []).append(json.loads(m.data))
+    return out
+
+
+def report(path: Path, env: dict[str, str]) -> dict:
+    r = subprocess.run(
+        [*cli("twip-report"), str(path), "--json", "-"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)["trials"][0]
+
+
+def test_serve_firmware_flat_trial_balances_acks_and_stops(
+    tmp_path: Path, fil_env: dict[str, str], built: tuple[Path, Path]
+) -> None:
+    path, err = record_serve(tmp_path, fil_env, built[0], "flat", "0", 8)
+    assert "firmware twip_robot.elf under simavr" in err
+    t = report(path, fil_env)
+    assert t["success"] and not t["tip_over"], t
+    assert t["telemetry_rate_hz"] >= 20 and t["lost_frames"] == 0, t
+    m = topics(path)
+    boot = [e for e in m["/robot/event"] if e.get("code") == "BOOT"]
+    assert boot and "reference firmware" in boot[0]["text"]  # the sketch's own BOOT
+    acks = [a["command"] for a in m["/robot/ack"]]
+    assert acks[:2] == ["F", "S"], acks  # the operator's script, through the UART
+    tel = m["/robot/telemetry"]
+    assert all(abs(x["pitch_deg"]) < 15 for x in tel)
+    # S: the drive stops, the motors come back to holding the balance only
+    s_ms = next(a["t_robot_ms"] for a in m["/robot/ack"] if a["command"] == "S")
+    f_ms = next(a["t_robot_ms"] for a in m["/robot/ack"] if a["command"] == "F")
+    late = [x for x in tel if x["t_robot_ms"] > s_ms + 2500]
+    driving = [x for x in tel if f_ms + 200 < x["t_robot_ms"] < s_ms]
+    mean = lambda xs: sum(abs(x["pwm_left"] + x["pwm_right"]) / 2 for x in xs) / len(xs)  # noqa: E731
+    assert late and driving and mean(late) < 20 and mean(late) < mean(driving), (
+        mean(late),
+        mean(driving),
+    )
+
+
+def test_serve_firmware_speed_bump_recovers(
+    tmp_path: Path, fil_env: dict[str, str], built: tuple[Path, Path]
+) -> None:
+    path, _ = record_serve(tmp_path, fil_env, built[0], "speed_bump", "20", 12)
+    t = report(path, fil_env)
+    assert t["success"] and t["recovered"], t
+    assert t["telemetry_rate_hz"] >= 20 and t["lost_frames"] == 0, t
+    assert [a["command"] for a in topics(path)["/robot/ack"]][:2] == ["F", "S"]
+
+
+def test_record_port_sim_firmware_has_the_elf_in_its_metadata(
+    tmp_path: Path, fil_env: dict[str, str], built: tuple[Path, Path]
+) -> None:
+    import hashlib
+
+    elf = built[0]
+    r = subprocess.run(
+        [
+            *cli("twip-record"),
+            "--port",
+            "sim",
+            "--firmware",
+            str(elf),
+            "--scenario",
+            "speed_bump",
+            "--payload-g",
+            "20",
+            "--seed",
+            "1",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        env=fil_env,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stderr
+    (path,) = tmp_path.glob("*.mcap")
+    with open(path, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["sim"]["firmware"] == "twip_robot.elf"
+    assert meta["sim"]["firmware_sha256"] == hashlib.sha256(elf.read_bytes()).hexdigest()
+    t = report(path, fil_env)
+    assert t["success"] and t["recovered"] and t["onset_s"] is not None, t
+    truth = topics(path)["/sim/truth"]
+    assert max(abs(x["pitch_deg"]) for x in truth) < 30
+
+
+@pytest.mark.parametrize(
+    ("argv", "msg"),
+    [
+        (
+            ["twip-record", "--port", "/dev/null", "--firmware", "x.elf"],
+            "--firmware needs --port sim",
+        ),
+        (["twip-sim", "serve", "--firmware", "nope.elf"], "--firmware nope.elf: cannot read it"),
+        (["twip-sim", "serve", "--firmware", "pyproject.toml"], "not an AVR ELF file"),
+        (
+            ["twip-sim", "serve", "--firmware", "ELF", "--controller", "pid"],
+            "--controller does not apply with --firmware",
+        ),
+    ],
+)
+def test_bad_firmware_options_are_refused_in_one_line(
+    argv: list[str], msg: str, fil_env: dict[str, str], built: tuple[Path, Path]
+) -> None:
+    argv = [str(built[0]) if a == "ELF" else a for a in argv]
+    r = subprocess.run(
+        [*cli(argv[0]), *argv[1:]],
+        capture_output=True,
+        text=True,
+        env=fil_env,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and msg in lines[0], r.stderr

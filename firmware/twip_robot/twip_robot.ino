@@ -182,17 +182,25 @@ static void controller(float pitch_deg, float rate_dps, int16_t *pwm_l, int16_t 
 // obstacle's first contact) when the pitch leaves a 3 deg band around its
 // slow average (1 s) while the speed reference has been steady for 1 s: a
 // lean the controller did not ask for (a bump, a push), not a commanded start.
+// The event waits for room in the UART's transmit buffer: a Serial.write that
+// blocks stalls the control loop for tens of ms at 9600 bit/s (firmware in the
+// loop shows what that does to the robot on the bump).
 static const float DISTURB_DEG = 3.0f, STEADY_S = 1.0f;
 static float pitch_avg = 0, steady_s = 0, v_ref_prev = 0;
-static bool disturb_told = false;
+static bool disturb_seen = false, disturb_told = false;
+static uint32_t disturb_ms = 0;
 
 static void watch_disturbance(float pitch) {
   bool steady = ctl.v_ref == v_ref_prev;
   v_ref_prev = ctl.v_ref;
   steady_s = steady ? steady_s + DT : 0.0f;
-  if (!disturb_told && steady_s >= STEADY_S && fabs(pitch - pitch_avg) > DISTURB_DEG) {
+  if (!disturb_seen && steady_s >= STEADY_S && fabs(pitch - pitch_avg) > DISTURB_DEG) {
+    disturb_seen = true;
+    disturb_ms = millis();
+  }
+  if (disturb_seen && !disturb_told && Serial.availableForWrite() >= 40) {
     disturb_told = true;
-    send(twip_event(&link, frame, millis(), "DISTURBANCE", "pitch left its band while cruising"));
+    send(twip_event(&link, frame, disturb_ms, "DISTURBANCE", "pitch off its band"));
   }
   pitch_avg += (DT / 1.0f) * (pitch - pitch_avg);
 }

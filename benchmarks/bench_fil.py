@@ -2,10 +2,15 @@
 
 Both runs share everything but the firmware: the physics, the sensors' noise
 (the same seed draws the same numbers), the trial-to-trial variation, the
-operator's script. One is `SimRobot` (the Python model of the firmware at
-1 kHz), the other `FilRobot` (the real sketch under simavr, its UART carrying
-the script's commands). Figures from the ground truth, measured the same way
-for both, from the obstacle's first contact:
+operator's script. One exception, pinned: the model varies its drive speed
+from the seed (+/-8 % on `v_drive`), the sketch drives at a constant
+0.10 m/s, so the model's `v_drive` is set for its varied speed to come out at
+0.10 m/s too (a faster robot climbs the bump sooner, which moves the PWM
+surge of going over it into or out of the PWM window). One run is `SimRobot`
+(the Python model of the firmware at 1 kHz), the other `FilRobot` (the real
+sketch under simavr, its UART carrying the script's commands). Figures from
+the ground truth, measured the same way for both, from the obstacle's first
+contact:
 
 - peak pitch: the largest |pitch - baseline| within 5 s (baseline: the mean
   pitch over the second before contact),
@@ -36,9 +41,11 @@ from sim import kernel as K
 from sim.fil import ROOT, check_firmware
 from sim.fil_kernel import warm_up
 from sim.fil_robot import FilRobot
+from sim.params import RobotParams
 from sim.robot import SimRobot, TrialSetup
 
 ELF = ROOT / "firmware" / "build" / "twip_robot.elf"
+SKETCH_V_DRIVE = 0.10  # m/s, twip_robot.ino's V_DRIVE
 
 
 @dataclass
@@ -98,7 +105,9 @@ def main(seeds: tuple[int, ...] = (1, 2, 3)) -> dict[str, float]:
     for seed in seeds:
         setup = TrialSetup("speed_bump", payload_g=20, seed=seed)
         dur = 12.0
-        py = run(SimRobot(setup), dur)
+        n = float(np.random.default_rng(seed).standard_normal())  # the seed's v_drive draw
+        pinned = RobotParams(v_drive=SKETCH_V_DRIVE / (1.0 + 0.08 * n))
+        py = run(SimRobot(setup, pinned), dur)
         fil_robot = FilRobot(setup, fw)
         try:
             fil = run(fil_robot, dur)

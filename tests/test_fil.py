@@ -262,12 +262,23 @@ def test_record_port_sim_firmware_has_the_elf_in_its_metadata(
             ["twip-sim", "serve", "--firmware", "ELF", "--controller", "pid"],
             "--controller does not apply with --firmware",
         ),
+        (
+            ["twip-record", "--port", "sim", "--firmware", "ELF", "--baud", "115200"],
+            "--baud does not apply with --firmware",
+        ),
+        (
+            ["twip-sim", "serve", "--firmware", "ELF", "NOHARNESS"],
+            "the harness /nonexistent is not built",
+        ),
     ],
 )
 def test_bad_firmware_options_are_refused_in_one_line(
     argv: list[str], msg: str, fil_env: dict[str, str], built: tuple[Path, Path]
 ) -> None:
     argv = [str(built[0]) if a == "ELF" else a for a in argv]
+    if "NOHARNESS" in argv:
+        argv.remove("NOHARNESS")
+        fil_env = {**fil_env, "TWIP_FIL_HARNESS": "/nonexistent"}
     r = subprocess.run(
         [*cli(argv[0]), *argv[1:]],
         capture_output=True,

@@ -274,7 +274,13 @@ void setup() {
 
 void loop() {
   static uint32_t next_us = micros(), last_tel_ms = 0;
-  if ((int32_t)(micros() - next_us) < 0) return;
+  int32_t early_us = (int32_t)(next_us - micros());
+  if (early_us > 0) {
+    // wait in delayMicroseconds' register-only loop: the same wait on the robot, and
+    // under simavr ~10x cheaper to simulate than polling micros() (timer reads)
+    if (early_us > 16) delayMicroseconds((unsigned int)(early_us - 12));
+    return;
+  }
   next_us += LOOP_US;  // fixed period: a late cycle does not shift the next ones
 
   Imu m = mpu_read();

@@ -109,6 +109,38 @@ def test_the_sketch_reads_the_virtual_mpu6050_and_drives_the_motors(
     assert [a.command for a in acks] == ["S"] and 1995 <= acks[0].t_ms <= 2010
 
 
+def test_encoder_edges_are_counted_by_the_sketch(built: tuple[Path, Path], tmp_path: Path) -> None:
+    """Quadrature edges on D2/D4 and D3/D12 reach the sketch's counters exactly, both signs,
+    through its pull-ups (at 115200 bit/s its telemetry carries the counts)."""
+    import os
+
+    from sim.fil import FirmwareHarness, FirmwareInfo
+
+    b115 = tmp_path / "b115"
+    shutil.copytree(built[0].parent / "core", b115 / "core", copy_function=shutil.copy2)
+    r = subprocess.run(
+        ["make", "-C", str(FW), f"BUILD={b115}", "BAUD=115200", "sketch"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    os.environ["TWIP_FIL_HARNESS"] = str(built[1])
+    try:
+        h = FirmwareHarness(FirmwareInfo(b115 / "twip_robot.elf", ""))
+        dec = Decoder()
+        tel: list[Telemetry] = []
+        for i in range(2500):
+            q = min(i, 2000)  # left 3 states per ms forward, right 1 per ms backward
+            r2 = h.step(16000, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (3 * q, -q), b"")
+            tel += [f for f in dec.feed(r2.tx) if isinstance(f, Telemetry)]
+        h.close()
+    finally:
+        del os.environ["TWIP_FIL_HARNESS"]
+    last = tel[-1]
+    assert (last.enc_left, last.enc_right) == (3000, -1000), last  # 2 states per count
+
+
 def record_serve(
     tmp: Path, env: dict[str, str], elf: Path, scenario: str, payload: str, duration: float
 ) -> tuple[Path, str]:

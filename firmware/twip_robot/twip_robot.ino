@@ -177,6 +177,34 @@ static void controller(float pitch_deg, float rate_dps, int16_t *pwm_l, int16_t 
   *pwm_r = to_pwm(u + yaw);
 }
 
+// ---------------------------------------------------------------- USER CODE: disturbance
+// A DISTURBANCE event (once per boot, as the simulator's model reports the
+// obstacle's first contact) when the pitch leaves a 3 deg band around its
+// slow average (1 s) while the speed reference has been steady for 1 s: a
+// lean the controller did not ask for (a bump, a push), not a commanded start.
+// The event waits for room in the UART's transmit buffer: a Serial.write that
+// blocks stalls the control loop for tens of ms at 9600 bit/s (firmware in the
+// loop shows what that does to the robot on the bump).
+static const float DISTURB_DEG = 3.0f, STEADY_S = 1.0f;
+static float pitch_avg = 0, steady_s = 0, v_ref_prev = 0;
+static bool disturb_seen = false, disturb_told = false;
+static uint32_t disturb_ms = 0;
+
+static void watch_disturbance(float pitch) {
+  bool steady = ctl.v_ref == v_ref_prev;
+  v_ref_prev = ctl.v_ref;
+  steady_s = steady ? steady_s + DT : 0.0f;
+  if (!disturb_seen && steady_s >= STEADY_S && fabs(pitch - pitch_avg) > DISTURB_DEG) {
+    disturb_seen = true;
+    disturb_ms = millis();
+  }
+  if (disturb_seen && !disturb_told && Serial.availableForWrite() >= 40) {
+    disturb_told = true;
+    send(twip_event(&link, frame, disturb_ms, "DISTURBANCE", "pitch off its band"));
+  }
+  pitch_avg += (DT / 1.0f) * (pitch - pitch_avg);
+}
+
 // ---------------------------------------------------------------- motors
 // What digitalWrite / analogWrite do, as direct register writes: the Arduino
 // calls cost ~100 cycles each, and the 1 kHz loop has 16000 in all (I2C
@@ -246,7 +274,13 @@ void setup() {
 
 void loop() {
   static uint32_t next_us = micros(), last_tel_ms = 0;
-  if ((int32_t)(micros() - next_us) < 0) return;
+  int32_t early_us = (int32_t)(next_us - micros());
+  if (early_us > 0) {
+    // wait in delayMicroseconds' register-only loop: the same wait on the robot, and
+    // under simavr ~10x cheaper to simulate than polling micros() (timer reads)
+    if (early_us > 16) delayMicroseconds((unsigned int)(early_us - 12));
+    return;
+  }
   next_us += LOOP_US;  // fixed period: a late cycle does not shift the next ones
 
   Imu m = mpu_read();
@@ -259,7 +293,10 @@ void loop() {
     motors_cut = true;
     send(twip_event(&link, frame, millis(), "TIP", "pitch past 45 deg, motors cut"));
   }
-  if (!motors_cut) controller(pitch, rate, &pwm_l, &pwm_r);
+  if (!motors_cut) {
+    controller(pitch, rate, &pwm_l, &pwm_r);
+    watch_disturbance(pitch);
+  }
   motors(pwm_l, pwm_r);
 
   while (Serial.available()) {

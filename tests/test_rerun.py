@@ -147,6 +147,11 @@ def assert_complete_trial(tr: Trial, duration_s: float) -> None:
     assert tr.camera_frames == len(tr.df(contract.MARKERS.name))
 
 
+# a viewer that made the recorder wait for it (a blocking flush, a connect retried
+# forever) shows as a recording that never ends; a loaded CI machine needs a margin
+HANG_S = 60.0
+
+
 def _record_with_viewer(tmp_path: Path, env: dict[str, str], url: str) -> tuple[float, Path]:
     t0 = time.monotonic()
     r = subprocess.run(
@@ -180,7 +185,7 @@ def test_absent_viewer_changes_nothing(tmp_path: Path, env: dict[str, str]) -> N
         port = s.getsockname()[1]  # closed again: nobody listens there
     wall, path = _record_with_viewer(tmp_path, env, f"rerun+http://127.0.0.1:{port}/proxy")
     assert_complete_trial(load_trial(path), DURATION_S)
-    assert wall < DURATION_S + 20
+    assert wall < DURATION_S + HANG_S, f"the recording took {wall:.1f} s"
 
 
 def test_stalled_viewer_changes_nothing(tmp_path: Path, env: dict[str, str]) -> None:
@@ -210,4 +215,4 @@ def test_stalled_viewer_changes_nothing(tmp_path: Path, env: dict[str, str]) -> 
             c.close()
         srv.close()
     assert_complete_trial(load_trial(path), DURATION_S)
-    assert wall < DURATION_S + 20
+    assert wall < DURATION_S + HANG_S, f"the recording took {wall:.1f} s"

@@ -313,5 +313,44 @@ def test_a_file_being_recorded_is_live_and_listed_first(
     named = get_json(url + "/api/trials?sort=file&order=asc")["trials"]
     assert [t["file"] for t in named] == sorted(by)
     # stopping: ten seconds without a write and it is no longer live
-    os.utime(tmp_path / "zz_recording.mcap", (old, old))
-    assert _row(url, "zz_recording.mcap")["live"] is False  # type: ignore[index]
+    os.utime(tmp_path / "zz_recording.mcap", (old, old))  # seen within a second or two
+    wait_until(lambda: (r := _row(url, "zz_recording.mcap")) and r["live"] is False, 30)
+
+
+def test_the_fast_json_is_the_json_of_the_rows() -> None:
+    from web.rowjson import row_json, trials_json, trials_json_bytes
+    from web.rows import Row
+
+    entry = {"file": "a.mcap", "peak_pitch_deg": 1.5, "notes": 'é "q" <x>', "n": None}
+    rows = [
+        Row(
+            "a.mcap",
+            10,
+            1,
+            entry,
+            None,
+            True,
+            "id-1",
+            ('b "c".mcap',),
+            entry_json=json.dumps(entry),
+        ),
+        Row("ü/b.mcap", 5, 2, None, "not an MCAP file\n", False, None),
+        Row(
+            "c.mcap",
+            7,
+            3,
+            None,
+            None,
+            False,
+            None,
+            (),
+            True,
+            False,
+            {"scenario": "flat", "payload_g": 20},
+        ),
+        Row("d.mcap", 7, 3, entry, None, True, None),  # no cached text: encoded
+    ]
+    for r in rows:
+        assert json.loads(trials_json_bytes([r]))["trials"][0] == row_json(r)
+    assert json.loads(trials_json_bytes(rows)) == trials_json(rows)
+    assert list(json.loads(trials_json_bytes(rows))["trials"][0]) == list(row_json(rows[0]))

@@ -32,6 +32,7 @@ import math
 import sqlite3
 import stat
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -41,13 +42,14 @@ from analysis.metrics import MetricParams
 from analysis.report import analyse
 from recorder.errors import TrialFileError, os_reason
 from recorder.writer import SOFTWARE
-from web.folder import Listed, list_folder
+from web.folder import Listed, list_folder, unchanged
 from web.rows import Listing, Row, collapse
 
 CACHE_NAME = ".twip-cache.sqlite"
 SCHEMA_VERSION = 2
 TABLE = "analyses"
 MAX_REASON = 300  # characters of a broken file's one-line reason
+RELIST_S = 1.0  # with the indexer: a file that grows is seen within this (and RESCAN_S)
 log = logging.getLogger("twip.web")
 __all__ = ["Row", "TrialCache", "analysis_key", "collapse", "finite", "inside", "one_line"]
 Result = tuple[str | None, str | None, bool, str | None]  # entry JSON, error, finished, trial_id
@@ -148,6 +150,8 @@ class TrialCache:
         self._db.execute("DROP TABLE IF EXISTS trials")  # schema 1: keyed without the version
         self._db.commit()
         self.listing = Listing(self._analysed_rows_from_db())
+        self._listed_lock = threading.Lock()
+        self._last_listed: tuple[float, dict[str, int], list[Listed]] | None = None
         # set by web.indexer.Indexer while it runs: analyses go to it, lists do not wait
         self.background: Callable[[], None] | None = None
 
@@ -157,9 +161,24 @@ class TrialCache:
         """(rel, size, mtime_ns) of every regular `.mcap` file inside the folder."""
         return list_folder(self.root)
 
-    def scan(self) -> list[Row]:
+    def _listed(self, full: bool) -> list[Listed]:
+        """The folder's files. With the indexer, a listing younger than RELIST_S is reused
+        while no folder has changed (a file added, removed or renamed is seen at once)."""
+        if self.background is None:
+            return self.files()
+        with self._listed_lock:
+            now = time.monotonic()
+            last = self._last_listed
+            if not full and last is not None and now - last[0] < RELIST_S and unchanged(last[1]):
+                return last[2]
+            folders: dict[str, int] = {}
+            files = list_folder(self.root, folders)
+            self._last_listed = (now, folders, files)
+            return files
+
+    def scan(self, full: bool = False) -> list[Row]:
         """Every file's row now, analysed or not (cheap: a listing and new files' metadata)."""
-        rows = self.listing.update(self.root, self.files())
+        rows = self.listing.update(self.root, self._listed(full))
         self.forget(self.listing.take_gone())
         if self.background is not None and self.listing.pending:
             self.background()  # wake the indexer

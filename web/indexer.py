@@ -106,7 +106,7 @@ class Indexer:
         while not self._stop.is_set():
             try:
                 if time.monotonic() - last_scan >= RESCAN_S:
-                    self.cache.scan()
+                    self.cache.scan(full=True)
                     last_scan = time.monotonic()
                 self._collect()
                 if self._buffer and self._flush_due():

@@ -38,13 +38,27 @@ def trials_json(rows: list[Row]) -> dict[str, Any]:
 
 
 _dumps = json.JSONEncoder(ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode
+_str = json.encoder.encode_basestring  # a str as JSON (C), non-ASCII kept as it is
+
+
+def _opt(v: str | None) -> str:
+    return "null" if v is None else _str(v)
 
 
 def row_json_text(r: Row) -> str:
-    """`row_json(r)` as JSON text, its report entry spliced in as cached (not re-encoded)."""
-    head = _dumps(_row_head(r))
+    """`row_json(r)` as JSON text; the report entry spliced in as cached, not re-encoded.
+
+    Written out field by field (the order of `_row_head`): 10,000 rows in tens of ms.
+    """
+    dup = "[" + ",".join(map(_str, r.duplicates)) + "]"
+    meta = "null" if r.analysed or r.meta is None else _dumps(r.meta)
     entry = r.entry_json if r.entry_json is not None else _dumps(r.entry)
-    return f'{head[:-1]},"trial":{entry}}}'
+    return (
+        f'{{"file":{_str(r.rel)},"status":"{r.status}","error":{_opt(r.error)},'
+        f'"size":{r.size},"trial_id":{_opt(r.trial_id)},"duplicates":{dup},'
+        f'"note":{_opt(duplicate_note(r))},"live":{"true" if r.live else "false"},'
+        f'"analysed":{"true" if r.analysed else "false"},"metadata":{meta},"trial":{entry}}}'
+    )
 
 
 def trials_json_bytes(rows: list[Row]) -> bytes:

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -58,24 +59,28 @@ def collapse(rows: list[Row]) -> list[Row]:
     unfinished original, a readable file over a broken one; the others are kept
     in the winner's `duplicates`. Files without a trial_id are their own trial.
     """
+    by_rel = attrgetter("rel")
+    count: dict[str, int] = {}
+    for r in rows:
+        if r.trial_id:
+            count[r.trial_id] = count.get(r.trial_id, 0) + 1
+    if all(n == 1 for n in count.values()):
+        return sorted(rows, key=by_rel)  # one file per trial (the listing is sorted already)
     groups: dict[str, list[Row]] = {}
     out: list[Row] = []
     for r in rows:
-        if r.trial_id:
+        if r.trial_id and count[r.trial_id] > 1:
             groups.setdefault(r.trial_id, []).append(r)
         else:
             out.append(r)
     rank = {"finished": 0, "unfinished": 1, "broken": 2}
     for members in groups.values():
-        if len(members) == 1:
-            out.append(members[0])
-            continue
         members.sort(key=lambda r: (rank[r.status], r.recovered, r.rel))
         best, others = members[0], members[1:]
         # a trial is analysed when every one of its files is (the winner may still change)
         done = all(o.analysed for o in members)
         out.append(replace(best, duplicates=tuple(o.rel for o in others), analysed=done))
-    out.sort(key=lambda r: r.rel)
+    out.sort(key=by_rel)
     return out
 
 

@@ -354,3 +354,19 @@ def test_the_fast_json_is_the_json_of_the_rows() -> None:
         assert json.loads(trials_json_bytes([r]))["trials"][0] == row_json(r)
     assert json.loads(trials_json_bytes(rows)) == trials_json(rows)
     assert list(json.loads(trials_json_bytes(rows))["trials"][0]) == list(row_json(rows[0]))
+
+
+@pytest.mark.parametrize(
+    ("value", "says"),
+    [("0", "0 is not a number of processes (1..256)"), ("two", "'two' is not a number")],
+)
+def test_bad_workers_is_one_line_and_exit_2(tmp_path: Path, value: str, says: str) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "web.cli", "--trials", str(tmp_path), "--workers", value],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        timeout=60,
+    )
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip().count("\n") == 0 and "--workers" in r.stderr and says in r.stderr

@@ -370,3 +370,56 @@ def test_bad_workers_is_one_line_and_exit_2(tmp_path: Path, value: str, says: st
     )
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.strip().count("\n") == 0 and "--workers" in r.stderr and says in r.stderr
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out.extend(int(c) for c in (task / "children").read_text().split())
+    return out
+
+
+def _server_pid(port: int) -> int | None:
+    for p in Path("/proc").iterdir():
+        try:
+            if (
+                p.name.isdigit()
+                and f"--port\x00{port}\x00".encode() in (p / "cmdline").read_bytes()
+            ):
+                return int(p.name)
+        except OSError:
+            continue
+    return None
+
+
+def _busy_worker(server_pid: int) -> int | None:
+    """An analysis worker of the server that is using the CPU now."""
+    for pid in _children(server_pid):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if b"spawn_main" in cmd and state == "R":
+            return pid
+    return None
+
+
+def test_a_worker_killed_mid_analysis_is_replaced_and_nothing_is_lost(
+    tmp_path: Path, serve: Callable[..., str]
+) -> None:
+    import signal
+
+    copies(tmp_path, 30)
+    url = serve(tmp_path, "--workers", "1")
+    port = int(url.rsplit(":", 1)[1])
+    server = wait_until(lambda: _server_pid(port), 10)
+    wait_until(lambda: get_json(url + "/api/status")["analysed"] >= 1)  # analysing now
+    victim = wait_until(lambda: _busy_worker(server), 120)
+    before = get_json(url + "/api/status")["analysed"]
+    os.kill(victim, signal.SIGKILL)  # as the OOM killer would
+    final = wait_until(lambda: all_analysed(url))
+    assert final == {"trials": 30, "analysed": 30} and before < 30
+    rows = get_json(url + "/api/trials")["trials"]
+    assert all(t["status"] == "finished" and t["trial"] is not None for t in rows)
+    assert victim not in _children(server)  # replaced

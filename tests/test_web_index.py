@@ -7,6 +7,7 @@ unfinished, damaged and foreign files.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -423,3 +424,46 @@ def test_a_worker_killed_mid_analysis_is_replaced_and_nothing_is_lost(
     rows = get_json(url + "/api/trials")["trials"]
     assert all(t["status"] == "finished" and t["trial"] is not None for t in rows)
     assert victim not in _children(server)  # replaced
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
+def test_the_progress_updates_in_a_browser_and_the_metrics_fill_in(
+    tmp_path: Path, serve: Callable[..., str]
+) -> None:
+    from playwright.sync_api import Error as PlaywrightError
+    from playwright.sync_api import sync_playwright
+
+    copies(tmp_path, 60)
+    url = serve(tmp_path, "--workers", "1")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(
+            executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"]
+        )
+        page = browser.new_page()
+        console: list[str] = []
+        page.on("console", lambda m: console.append(m.text))
+        page.goto(url + "/")
+        first = page.inner_text("#index-status")
+        assert first.startswith("analysed ") and " of 60" in first
+        assert page.locator("tr.analysing").count() > 0
+        texts = {first}
+        deadline = time.monotonic() + 240
+        while page.locator("tr.analysing").count() > 0:  # the script reloads at the end
+            assert time.monotonic() < deadline, texts
+            with contextlib.suppress(PlaywrightError):  # the page reloading meanwhile
+                texts.add(page.inner_text("#index-status", timeout=2000))
+            page.wait_for_timeout(200)
+        # the line changed without a reload: "analysed M of 60" with another M
+        assert {x for x in texts if x.startswith("analysed ")} - {first}, texts
+        page.wait_for_load_state("load")
+        assert page.inner_text("#index-status") == ""
+        assert page.locator("table#trials tr").count() == 61
+        assert "analysing…" not in page.content()
+        browser.close()
+    assert not [m for m in console if "Content Security Policy" in m], console

@@ -77,7 +77,11 @@ class Indexer:
     # --------------------------------------------------------------------- life
 
     def start(self) -> None:
-        self._pool = self._new_pool()
+        try:
+            self._pool = self._new_pool()
+        except (OSError, ImportError, NotImplementedError) as e:  # e.g. no /dev/shm
+            log.warning("twip-web: no background indexer (%s); lists analyse in-process", e)
+            return
         self.cache.background = self._wake.set
         self._thread = threading.Thread(target=self._run, name="twip-indexer", daemon=True)
         self._thread.start()

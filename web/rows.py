@@ -144,7 +144,8 @@ class Listing:
             self.gone = [g for g in self.done if g not in names]
             for g in self.gone:
                 del self.done[g]
-            self._quick = {f: q for f, q in self._quick.items() if f[0] in names}
+            listed = set(files)  # the metadata of versions no longer there is dropped
+            self._quick = {f: q for f, q in self._quick.items() if f in listed}
             return self._rows
 
     def _finished(self, root: Path, f: Listed) -> bool:

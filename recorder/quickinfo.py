@@ -171,9 +171,11 @@ def quick_info(path: str | os.PathLike[str]) -> QuickInfo:
             finished = tail.endswith(MAGIC) and _REC.unpack_from(tail) == (OP_FOOTER, 20)
         if finished:
             try:
-                return QuickInfo(True, _trial_from_summary(fd, size))
+                trial = _trial_from_summary(fd, size)
+                if trial is not None:
+                    return QuickInfo(True, trial)
             except (_Bad, struct.error, OSError, ValueError):
-                pass  # a damaged summary: look at the start
+                pass  # a damaged summary, or one without a metadata index: look at the start
         try:
             return QuickInfo(finished, _trial_from_start(fd, size))
         except (struct.error, OSError, ValueError):

@@ -131,8 +131,10 @@ def cold() -> dict[str, float]:
         d = Path(tmp)
         trial_folder(d, N)
         naive, samples = naive_loop(d)
-        print(f"web: naive loop (mcap reader + json.loads) over {N} files: {naive:.2f} s, "
-              f"{samples / naive:,.0f} telemetry samples/s")
+        print(
+            f"web: naive loop (mcap reader + json.loads) over {N} files: {naive:.2f} s, "
+            f"{samples / naive:,.0f} telemetry samples/s"
+        )
         launched = time.perf_counter()
         proc, url = start_server(d)
         try:
@@ -153,6 +155,7 @@ def cold() -> dict[str, float]:
     assert s["trials"] == N, s
     assert b"analysing" in page or shown == N
     all_s, all_launch = done - up, done - launched
+    workers = len(os.sched_getaffinity(0))
     print(
         f"web: cold, {N} trials: first page {first_page * 1e3:.0f} ms "
         f"(then /api/trials {first_api * 1e3:.0f} ms, {shown} analysed by then); "
@@ -160,7 +163,7 @@ def cold() -> dict[str, float]:
     )
     print(
         f"web: cold, {N} trials: all analysed {all_s:.2f} s after the server answered "
-        f"({all_launch:.2f} s after launch), {len(os.sched_getaffinity(0))} workers; naive loop {naive:.2f} s: "
+        f"({all_launch:.2f} s after launch), {workers} workers; naive loop {naive:.2f} s: "
         f"{naive / all_s:.2f}x; target <= the naive loop [{'ok' if all_s <= naive else 'MISSED'}]"
     )
     return {
@@ -205,7 +208,8 @@ def warm() -> dict[str, float]:
             body = fetch(url + "/api/trials")
             first = time.perf_counter() - t0
             got = json.loads(body)
-            assert got["count"] == N_WARM and all(t["analysed"] for t in got["trials"]), got["count"]
+            assert got["count"] == N_WARM, got["count"]
+            assert all(t["analysed"] for t in got["trials"])
             api = []
             for _ in range(10):
                 t1 = time.perf_counter()

@@ -374,7 +374,7 @@ def test_bad_workers_is_one_line_and_exit_2(tmp_path: Path, value: str, says: st
 
 
 def _children(pid: int) -> list[int]:
-    out = []
+    out: list[int] = []
     for task in Path(f"/proc/{pid}/task").iterdir():
         out.extend(int(c) for c in (task / "children").read_text().split())
     return out
@@ -433,37 +433,68 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 @pytest.mark.skipif(
     CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
 )
+def _workers(server_pid: int) -> list[int]:
+    out: list[int] = []
+    for pid in _children(server_pid):
+        with contextlib.suppress(OSError):
+            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                out.append(pid)
+    return out
+
+
 def test_the_progress_updates_in_a_browser_and_the_metrics_fill_in(
     tmp_path: Path, serve: Callable[..., str]
 ) -> None:
+    """The indexer is held (its worker stopped with SIGSTOP) at a state part-way, so
+    the page is seen showing it, whatever the speed of the analysis."""
+    import signal
+
     from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     copies(tmp_path, 60)
     url = serve(tmp_path, "--workers", "1")
-    with sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"]
-        )
-        page = browser.new_page()
-        console: list[str] = []
-        page.on("console", lambda m: console.append(m.text))
-        page.goto(url + "/")
-        first = page.inner_text("#index-status")
-        assert first.startswith("analysed ") and " of 60" in first
-        assert page.locator("tr.analysing").count() > 0
-        texts = {first}
-        deadline = time.monotonic() + 240
-        while page.locator("tr.analysing").count() > 0:  # the script reloads at the end
-            assert time.monotonic() < deadline, texts
-            with contextlib.suppress(PlaywrightError):  # the page reloading meanwhile
-                texts.add(page.inner_text("#index-status", timeout=2000))
-            page.wait_for_timeout(200)
-        # the line changed without a reload: "analysed M of 60" with another M
-        assert {x for x in texts if x.startswith("analysed ")} - {first}, texts
-        page.wait_for_load_state("load")
-        assert page.inner_text("#index-status") == ""
-        assert page.locator("table#trials tr").count() == 61
-        assert "analysing…" not in page.content()
-        browser.close()
+    server = wait_until(lambda: _server_pid(int(url.rsplit(":", 1)[1])), 10)
+    worker = wait_until(lambda: _workers(server), 60)[0]
+    os.kill(worker, signal.SIGSTOP)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(
+                executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"]
+            )
+            page = browser.new_page()
+            console: list[str] = []
+            page.on("console", lambda m: console.append(m.text))
+            page.goto(url + "/")
+            first = page.inner_text("#index-status")
+            assert first.startswith("analysed ") and " of 60" in first
+            at_load = page.locator("tr.analysing").count()
+            assert at_load > 0
+            time.sleep(0.5)  # what the worker finished before it stopped reaches the cache
+            held = get_json(url + "/api/status")["analysed"]
+            while held == get_json(url + "/api/status")["analysed"]:  # a little further
+                os.kill(worker, signal.SIGCONT)
+                time.sleep(0.02)
+                os.kill(worker, signal.SIGSTOP)
+                time.sleep(0.5)  # what it finished reaches the cache
+            part = get_json(url + "/api/status")
+            assert 0 < part["analysed"] < 60, part
+            want = f"analysed {part['analysed']} of 60"
+            # the line shows it without a reload (the rows are still the first ones)
+            wait_until(lambda: page.inner_text("#index-status").startswith(want), 30)
+            assert page.locator("tr.analysing").count() == at_load
+            os.kill(worker, signal.SIGCONT)
+            deadline = time.monotonic() + 240
+            while page.locator("tr.analysing").count() > 0:  # the script reloads at the end
+                assert time.monotonic() < deadline
+                with contextlib.suppress(PlaywrightError):  # the page reloading meanwhile
+                    page.wait_for_timeout(200)
+            page.wait_for_load_state("load")
+            assert page.inner_text("#index-status") == ""
+            assert page.locator("table#trials tr").count() == 61
+            assert "analysing…" not in page.content()
+            browser.close()
+    finally:
+        with contextlib.suppress(OSError):
+            os.kill(worker, signal.SIGCONT)
     assert not [m for m in console if "Content Security Policy" in m], console

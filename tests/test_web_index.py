@@ -7,6 +7,7 @@ unfinished, damaged and foreign files.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -313,5 +314,187 @@ def test_a_file_being_recorded_is_live_and_listed_first(
     named = get_json(url + "/api/trials?sort=file&order=asc")["trials"]
     assert [t["file"] for t in named] == sorted(by)
     # stopping: ten seconds without a write and it is no longer live
-    os.utime(tmp_path / "zz_recording.mcap", (old, old))
-    assert _row(url, "zz_recording.mcap")["live"] is False  # type: ignore[index]
+    os.utime(tmp_path / "zz_recording.mcap", (old, old))  # seen within a second or two
+    wait_until(lambda: (r := _row(url, "zz_recording.mcap")) and r["live"] is False, 30)
+
+
+def test_the_fast_json_is_the_json_of_the_rows() -> None:
+    from web.rowjson import row_json, trials_json, trials_json_bytes
+    from web.rows import Row
+
+    entry = {"file": "a.mcap", "peak_pitch_deg": 1.5, "notes": 'é "q" <x>', "n": None}
+    rows = [
+        Row(
+            "a.mcap",
+            10,
+            1,
+            entry,
+            None,
+            True,
+            "id-1",
+            ('b "c".mcap',),
+            entry_json=json.dumps(entry),
+        ),
+        Row("ü/b.mcap", 5, 2, None, "not an MCAP file\n", False, None),
+        Row(
+            "c.mcap",
+            7,
+            3,
+            None,
+            None,
+            False,
+            None,
+            (),
+            True,
+            False,
+            {"scenario": "flat", "payload_g": 20},
+        ),
+        Row("d.mcap", 7, 3, entry, None, True, None),  # no cached text: encoded
+    ]
+    for r in rows:
+        assert json.loads(trials_json_bytes([r]))["trials"][0] == row_json(r)
+    assert json.loads(trials_json_bytes(rows)) == trials_json(rows)
+    assert list(json.loads(trials_json_bytes(rows))["trials"][0]) == list(row_json(rows[0]))
+
+
+@pytest.mark.parametrize(
+    ("value", "says"),
+    [("0", "0 is not a number of processes (1..256)"), ("two", "'two' is not a number")],
+)
+def test_bad_workers_is_one_line_and_exit_2(tmp_path: Path, value: str, says: str) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "web.cli", "--trials", str(tmp_path), "--workers", value],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        timeout=60,
+    )
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip().count("\n") == 0 and "--workers" in r.stderr and says in r.stderr
+
+
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out.extend(int(c) for c in (task / "children").read_text().split())
+    return out
+
+
+def _server_pid(port: int) -> int | None:
+    for p in Path("/proc").iterdir():
+        try:
+            if (
+                p.name.isdigit()
+                and f"--port\x00{port}\x00".encode() in (p / "cmdline").read_bytes()
+            ):
+                return int(p.name)
+        except OSError:
+            continue
+    return None
+
+
+def _busy_worker(server_pid: int) -> int | None:
+    """An analysis worker of the server that is using the CPU now."""
+    for pid in _children(server_pid):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if b"spawn_main" in cmd and state == "R":
+            return pid
+    return None
+
+
+def test_a_worker_killed_mid_analysis_is_replaced_and_nothing_is_lost(
+    tmp_path: Path, serve: Callable[..., str]
+) -> None:
+    import signal
+
+    copies(tmp_path, 30)
+    url = serve(tmp_path, "--workers", "1")
+    port = int(url.rsplit(":", 1)[1])
+    server = wait_until(lambda: _server_pid(port), 10)
+    wait_until(lambda: get_json(url + "/api/status")["analysed"] >= 1)  # analysing now
+    victim = wait_until(lambda: _busy_worker(server), 120)
+    before = get_json(url + "/api/status")["analysed"]
+    os.kill(victim, signal.SIGKILL)  # as the OOM killer would
+    final = wait_until(lambda: all_analysed(url))
+    assert final == {"trials": 30, "analysed": 30} and before < 30
+    rows = get_json(url + "/api/trials")["trials"]
+    assert all(t["status"] == "finished" and t["trial"] is not None for t in rows)
+    assert victim not in _children(server)  # replaced
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
+def _workers(server_pid: int) -> list[int]:
+    out: list[int] = []
+    for pid in _children(server_pid):
+        with contextlib.suppress(OSError):
+            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                out.append(pid)
+    return out
+
+
+def test_the_progress_updates_in_a_browser_and_the_metrics_fill_in(
+    tmp_path: Path, serve: Callable[..., str]
+) -> None:
+    """The indexer is held (its worker stopped with SIGSTOP) at a state part-way, so
+    the page is seen showing it, whatever the speed of the analysis."""
+    import signal
+
+    from playwright.sync_api import Error as PlaywrightError
+    from playwright.sync_api import sync_playwright
+
+    copies(tmp_path, 60)
+    url = serve(tmp_path, "--workers", "1")
+    server = wait_until(lambda: _server_pid(int(url.rsplit(":", 1)[1])), 10)
+    worker = wait_until(lambda: _workers(server), 60)[0]
+    os.kill(worker, signal.SIGSTOP)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(
+                executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"]
+            )
+            page = browser.new_page()
+            console: list[str] = []
+            page.on("console", lambda m: console.append(m.text))
+            page.goto(url + "/")
+            first = page.inner_text("#index-status")
+            assert first.startswith("analysed ") and " of 60" in first
+            at_load = page.locator("tr.analysing").count()
+            assert at_load > 0
+            time.sleep(0.5)  # what the worker finished before it stopped reaches the cache
+            held = get_json(url + "/api/status")["analysed"]
+            while held == get_json(url + "/api/status")["analysed"]:  # a little further
+                os.kill(worker, signal.SIGCONT)
+                time.sleep(0.02)
+                os.kill(worker, signal.SIGSTOP)
+                time.sleep(0.5)  # what it finished reaches the cache
+            part = get_json(url + "/api/status")
+            assert 0 < part["analysed"] < 60, part
+            want = f"analysed {part['analysed']} of 60"
+            # the line shows it without a reload (the rows are still the first ones)
+            wait_until(lambda: page.inner_text("#index-status").startswith(want), 30)
+            assert page.locator("tr.analysing").count() == at_load
+            os.kill(worker, signal.SIGCONT)
+            deadline = time.monotonic() + 240
+            while page.locator("tr.analysing").count() > 0:  # the script reloads at the end
+                assert time.monotonic() < deadline
+                with contextlib.suppress(PlaywrightError):  # the page reloading meanwhile
+                    page.wait_for_timeout(200)
+            page.wait_for_load_state("load")
+            assert page.inner_text("#index-status") == ""
+            assert page.locator("table#trials tr").count() == 61
+            assert "analysing…" not in page.content()
+            browser.close()
+    finally:
+        with contextlib.suppress(OSError):
+            os.kill(worker, signal.SIGCONT)
+    assert not [m for m in console if "Content Security Policy" in m], console

@@ -77,7 +77,11 @@ class Indexer:
     # --------------------------------------------------------------------- life
 
     def start(self) -> None:
-        self._pool = self._new_pool()
+        try:
+            self._pool = self._new_pool()
+        except (OSError, ImportError, NotImplementedError) as e:  # e.g. no /dev/shm
+            log.warning("twip-web: no background indexer (%s); lists analyse in-process", e)
+            return
         self.cache.background = self._wake.set
         self._thread = threading.Thread(target=self._run, name="twip-indexer", daemon=True)
         self._thread.start()
@@ -106,7 +110,7 @@ class Indexer:
         while not self._stop.is_set():
             try:
                 if time.monotonic() - last_scan >= RESCAN_S:
-                    self.cache.scan()
+                    self.cache.scan(full=True)
                     last_scan = time.monotonic()
                 self._collect()
                 if self._buffer and self._flush_due():

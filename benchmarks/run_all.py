@@ -8,6 +8,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import bench_camera
 import bench_ccu
 import bench_decoder
 import bench_hostile
@@ -26,6 +27,7 @@ if __name__ == "__main__":
         bench_web,
         bench_memory,
         bench_hostile,
+        bench_camera,
     ):
         mod.main()
     bench_ccu.per_frame()

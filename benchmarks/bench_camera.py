@@ -152,12 +152,23 @@ def main() -> dict[str, float]:
     ratio = res["jpeg"]["bps"] / max(res["h264"]["bps"], 1e-9)
     fr = {c: r["file_bytes"] / (r["camera_span_s"] or 1.0) for c, r in res.items()}
     file_ratio = fr["jpeg"] / max(fr["h264"], 1e-9)
+
+    def ok(good: bool) -> str:
+        return "[ok]" if good else "[MISSED]"
+
+    h = res["h264"]
     print(
         f"camera: H.264 is {ratio:.1f}x smaller than JPEG in camera bytes per second "
-        f"(the whole trial file: {file_ratio:.1f}x) (target >= 5x); "
-        f"CCU tracking {res['h264']['tracked']:.1f} % (target >= 95 %); recorder "
-        f"{res['h264']['cpu_pct']:.0f} % of one core with H.264 at 30 fps 1280x720 "
-        f"(target < 100 %; {base_pct:.0f} % of it is the in-process simulator without a camera)"
+        f"(the whole trial file: {file_ratio:.1f}x) (target >= 5x) {ok(ratio >= 5)}"
+    )
+    print(
+        f"camera: CCU tracked {h['tracked']:.1f} % of frames with H.264 "
+        f"(JPEG: {res['jpeg']['tracked']:.1f} %) (target >= 95 %) {ok(h['tracked'] >= 95)}"
+    )
+    print(
+        f"camera: recorder {h['cpu_pct']:.0f} % of one core with H.264 at {h['fps']:.1f} fps "
+        f"1280x720 (target < 100 %) {ok(h['cpu_pct'] < 100 and h['fps'] >= 29)}; "
+        f"{base_pct:.0f} % of a core is the in-process simulator and recorder without a camera"
     )
     return {
         "h264_vs_jpeg_x": ratio,

@@ -17,7 +17,7 @@ def test_layout_topics_and_fields_exist() -> None:
         if "topicPath" in cfg:
             paths.append(cfg["topicPath"])
         if "imageMode" in cfg:
-            assert cfg["imageMode"]["imageTopic"] == contract.CAMERA_IMAGE_TOPIC
+            assert cfg["imageMode"]["imageTopic"] in contract.CAMERA_TOPICS
     assert paths
     for p in paths:
         topic, _, field = p.partition(".")

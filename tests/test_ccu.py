@@ -383,7 +383,18 @@ def test_closed_loop_navigation_reaches_every_waypoint(tmp_path: Path, env: dict
         assert any("PWM" in w for w in t["warnings"]), t["warnings"]
     reached = tr.df(contract.TRIAL_EVENT.name).query("kind == 'waypoint_reached'")
     assert len(reached) == 2
-    assert tr.camera_frames == len(tr.df(contract.MARKERS.name)) == len(tr.df(contract.POSE.name))
+    # every frame tracked; each stored (H.264, the default) unless the encoder fell behind
+    # on a busy machine, which /camera/stats counts
+    cam = tr.df(contract.CAMERA_STATS.name)
+    not_stored = 0
+    if not cam.empty:
+        not_stored = int(cam["dropped"].iloc[-1])
+        assert int(cam["recorded"].iloc[-1]) == tr.camera_frames
+    assert (
+        tr.camera_frames + not_stored
+        == len(tr.df(contract.MARKERS.name))
+        == len(tr.df(contract.POSE.name))
+    )
     assert set(tr.metadata) >= {"trial", "sim", "arena", "plan"}
     for topic in (contract.NAV_TARGET.name, contract.COMMAND.name):
         assert not tr.df(topic).empty

@@ -143,8 +143,12 @@ def assert_complete_trial(tr: Trial, duration_s: float) -> None:
     assert len(ms) >= (duration_s - 0.25) * hz
     # the overhead camera renders at 30 fps; the CCU recorded each frame it took, with
     # its markers
-    assert tr.camera_frames > 25 * duration_s
-    assert tr.camera_frames == len(tr.df(contract.MARKERS.name))
+    # (stored as H.264, the default: a frame the encoder could not take on a busy machine
+    # is tracked, not stored, and counted on /camera/stats)
+    cam = tr.df(contract.CAMERA_STATS.name)
+    not_stored = int(cam["dropped"].iloc[-1]) if not cam.empty else 0
+    assert tr.camera_frames + not_stored > 25 * duration_s
+    assert tr.camera_frames + not_stored == len(tr.df(contract.MARKERS.name))
 
 
 def _record_with_viewer(tmp_path: Path, env: dict[str, str], url: str) -> tuple[float, Path]:

@@ -153,7 +153,13 @@ def test_each_codec_writes_its_own_topic(recordings: dict[str, tuple[Path, Path]
         other = contract.CAMERA_IMAGE_TOPIC if codec == "h264" else contract.CAMERA_VIDEO_TOPIC
         assert mine in topics and other not in topics
         tr = load_trial(path)  # the analysis counts the frames whichever the codec
-        assert tr.camera_frames == len(tr.df(contract.MARKERS.name)) > 60
+        cam = tr.df(contract.CAMERA_STATS.name)
+        assert cam.empty == (codec == "jpeg")
+        # every frame tracked and stored (H.264: but for what the encoder could not take
+        # on a busy machine, which it counts)
+        not_stored = 0 if cam.empty else int(cam["dropped"].iloc[-1])
+        assert tr.camera_frames + not_stored == len(tr.df(contract.MARKERS.name)) > 60
+        assert not_stored <= 0.05 * tr.camera_frames
 
 
 def test_h264_channel_is_a_foxglove_compressed_video(

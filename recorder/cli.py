@@ -209,6 +209,10 @@ def validate(a: argparse.Namespace) -> None:
             raise ConfigError(f"--file {a.file}: is a folder")
         if not a.file.parent.is_dir():
             raise ConfigError(f"--file {a.file}: the folder {a.file.parent} does not exist")
+    if a.camera != "none" and a.camera_codec == "h264":
+        from recorder.video import check_available
+
+        check_available()  # a VideoError (a ConfigError) names --camera-codec
     if a.campaign is None and a.mission is not None:
         if a.camera == "none":
             raise ConfigError("--mission needs a camera (--camera SRC or sim)")

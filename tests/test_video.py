@@ -314,3 +314,33 @@ def test_rerun_export_and_live_view_carry_every_frame(
             want = [bytes(CompressedVideo.FromString(raw).data) for _, raw in msgs]
             assert [_blob(s) for s in exported] == want
         assert len(_rrd_column(live, comp)) == n  # the live view kept up: every frame
+
+
+def test_camera_codec_errors_are_one_line_before_any_work(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    base = ["--port", "sim", "--camera", "sim", "--duration", "1", "--out", str(tmp_path)]
+    bad = subprocess.run(
+        [*cli("twip-record"), *base, "--camera-codec", "mpeg2"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "--camera-codec" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    # no PyAV on this machine: said at once, naming the option, and nothing recorded
+    no_av = (
+        "import sys; sys.modules['av'] = None; sys.argv[0] = 'twip-record'; "
+        "from recorder.cli import main; sys.exit(main())"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", no_av, *base],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+    assert r.returncode == 2, r.stderr
+    assert "--camera-codec h264 needs PyAV" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.glob("*.mcap"))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -344,3 +345,58 @@ def test_camera_codec_errors_are_one_line_before_any_work(tmp_path: Path) -> Non
     assert "--camera-codec h264 needs PyAV" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not list(tmp_path.glob("*.mcap"))
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+_WEBCODECS = """async ([codec, samples]) => {
+  const support = await VideoDecoder.isConfigSupported({codec});
+  if (!support.supported) return {supported: false};
+  const out = {supported: true, frames: 0, error: null, width: 0, height: 0};
+  const dec = new VideoDecoder({
+    output: f => { out.frames++; out.width = f.displayWidth; out.height = f.displayHeight; f.close(); },
+    error: e => { out.error = String(e); },
+  });
+  dec.configure({codec, optimizeForLatency: true});  // no description: Annex B
+  samples.forEach(([b64, key], i) => {
+    const data = Uint8Array.from(atob(b64), c => c.charCodeAt(0));
+    dec.decode(new EncodedVideoChunk({type: key ? 'key' : 'delta', timestamp: i * 33333, data}));
+  });
+  await dec.flush();
+  return out;
+}"""
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run does)")
+def test_h264_plays_in_a_browser_decoder_like_foxglove_and_lichtblick(
+    recordings: dict[str, tuple[Path, Path]],
+) -> None:
+    """Foxglove and Lichtblick play foxglove.CompressedVideo with the browser's WebCodecs
+    VideoDecoder, Annex B, no description: the same here, in headless Chromium."""
+    import base64
+
+    from playwright.sync_api import sync_playwright
+
+    _, msgs = _messages(recordings["h264"][0], contract.CAMERA_VIDEO_TOPIC)
+    samples = [bytes(CompressedVideo.FromString(raw).data) for _, raw in msgs]
+    sps = next(s for s in samples if is_keyframe(s))
+    at = sps.index(b"\x00\x00\x01\x67") + 4  # the SPS: profile, constraints, level
+    codec = "avc1." + sps[at : at + 3].hex()
+    payload = [[base64.b64encode(s).decode(), is_keyframe(s)] for s in samples]
+    with sync_playwright() as p:
+        browser = p.chromium.launch(
+            executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"]
+        )
+        try:
+            page = browser.new_page()  # WebCodecs needs a secure context: localhost is one
+            page.route(
+                "http://localhost/",
+                lambda r: r.fulfill(body="<html></html>", content_type="text/html"),
+            )
+            page.goto("http://localhost/")
+            got = page.evaluate(_WEBCODECS, [codec, payload])
+        finally:
+            browser.close()
+    assert got["supported"], codec
+    assert got["error"] is None
+    assert got["frames"] == len(samples) and (got["width"], got["height"]) == (1280, 720)

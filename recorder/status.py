@@ -32,6 +32,9 @@ class StatusLine:
             f"● REC {el:6.1f} s | telemetry {rate:5.1f} Hz | link errors {st.errors}"
             f" (lost {st.lost_frames}) | pitch {ptxt} | {kib:7.1f} KiB"
         )
+        cam = rec.camera_stats() if rec.camera_stats is not None else None
+        if cam and cam.get("dropped"):  # H.264: frames the encoder could not take
+            line += f" | camera: {cam['dropped']} frames not stored (encoder behind)"
         pad = max(0, self._width - len(line))
         self._width = len(line)
         self.stream.write("\r" + line + " " * pad)

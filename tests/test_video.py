@@ -354,7 +354,9 @@ _WEBCODECS = """async ([codec, samples]) => {
   if (!support.supported) return {supported: false};
   const out = {supported: true, frames: 0, error: null, width: 0, height: 0};
   const dec = new VideoDecoder({
-    output: f => { out.frames++; out.width = f.displayWidth; out.height = f.displayHeight; f.close(); },
+    output: f => {
+      out.frames++; out.width = f.displayWidth; out.height = f.displayHeight; f.close();
+    },
     error: e => { out.error = String(e); },
   });
   dec.configure({codec, optimizeForLatency: true});  // no description: Annex B
@@ -400,3 +402,25 @@ def test_h264_plays_in_a_browser_decoder_like_foxglove_and_lichtblick(
     assert got["supported"], codec
     assert got["error"] is None
     assert got["frames"] == len(samples) and (got["width"], got["height"]) == (1280, 720)
+
+
+def test_status_line_says_when_the_encoder_is_behind(tmp_path: Path) -> None:
+    import io
+
+    from recorder.core import TrialRecorder
+    from recorder.protocol import Decoder
+    from recorder.status import StatusLine
+
+    rec = TrialRecorder(TrialWriter(tmp_path / "t.mcap"), Decoder())
+    out = io.StringIO()
+    line = StatusLine(out, enabled=True)
+    stats = {"codec": "h264", "frames": 10, "recorded": 10, "dropped": 0}
+    rec.camera_stats = lambda: stats
+    line.update(rec, time.monotonic(), force=True)
+    assert "not stored" not in out.getvalue()
+    stats = {**stats, "recorded": 7, "dropped": 3}
+    line.update(rec, time.monotonic(), force=True)
+    assert "camera: 3 frames not stored (encoder behind)" in out.getvalue()
+    rec.finish(time.time_ns(), "ok", "done")
+    cam = load_trial(tmp_path / "t.mcap").df(contract.CAMERA_STATS.name)
+    assert int(cam["dropped"].iloc[-1]) == 3  # and in the file, with the link stats

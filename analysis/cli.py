@@ -10,13 +10,13 @@ import os
 import sys
 import textwrap
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 from analysis.loader import load_trial
 from analysis.metrics import MetricParams
+from analysis.pool import parallel_map
 from analysis.report import LEGEND, analyse, build_report, finite, remarks, write_csv
 from analysis.trials import campaign_plans, count_once, expand
 from recorder.errors import ConfigError, TrialFileError
@@ -61,7 +61,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=Path,
         help="write a report page with plots to DIR/index.html",
     )
-    ap.add_argument("--jobs", type=int, default=1, help="processes to analyse with (1)")
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        metavar="N",
+        help="processes to analyse with (default: one per core, at most one per file)",
+    )
     ap.add_argument(
         "--per-trial",
         action="store_true",
@@ -79,9 +84,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def _one(
-    args: tuple[Path, MetricParams, bool],
-) -> tuple[dict[str, Any] | None, dict[str, str] | None, dict[str, str] | None]:
+_Result = tuple[dict[str, Any] | None, dict[str, str] | None, dict[str, str] | None]
+
+
+def _one(args: tuple[Path, MetricParams, bool]) -> _Result:
     """Analyse one file (in a worker process): (entry, error, plots)."""
     path, params, want_plots = args
     try:
@@ -103,37 +109,27 @@ def _one(
         return None, {"file": str(path), "error": err}, None
 
 
+def _died(w: tuple[Path, MetricParams, bool], exc: BaseException) -> _Result:
+    err = f"could not analyse: the worker process failed: {exc!r}"
+    return None, {"file": str(w[0]), "error": err}, None
+
+
 def run(
     paths: list[Path],
     params: MetricParams,
-    jobs: int = 1,
+    jobs: int | None = None,
     plots: dict[str, dict[str, str]] | None = None,
     progress: bool = False,
     given: list[Path] | None = None,
 ) -> dict[str, Any]:
-    """Analyse files (across `jobs` processes); fills `plots` by file when given.
+    """Analyse files (across `jobs` processes, default one per core); fills `plots` by file
+    when given.
 
     A trial recorded twice (the same `trial_id`) is counted once; the
     `campaign.json` of the folders `given` (or of the files' folders) gives
     each condition's planned trials."""
     work = [(p, params, plots is not None) for p in paths]
-    bar = _Progress(len(work), progress)
-    results = []
-    if jobs > 1 and len(work) > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            futures = [ex.submit(_one, w) for w in work]
-            for w, fut in zip(work, futures, strict=True):
-                try:
-                    results.append(fut.result())
-                except Exception as exc:  # a worker that died: that file's error only
-                    err = f"could not analyse: the worker process failed: {exc!r}"
-                    results.append((None, {"file": str(w[0]), "error": err}, None))
-                bar.step()
-    else:
-        for w in work:
-            results.append(_one(w))
-            bar.step()
-    bar.done()
+    results = parallel_map(_one, work, _died, jobs, progress)
     entries = count_once([e for e, _, _ in results if e is not None])
     errors = [err for _, err, _ in results if err is not None]
     planned, bad = campaign_plans(given if given is not None else paths)
@@ -143,30 +139,6 @@ def run(
             if row is not None and pl is not None:
                 plots[row["file"]] = pl
     return build_report(entries, errors, params, planned or None)
-
-
-class _Progress:
-    """A progress bar on stderr when it is a terminal."""
-
-    def __init__(self, total: int, enabled: bool) -> None:
-        self.total, self.n = total, 0
-        self.enabled = enabled and total > 1 and sys.stderr.isatty()
-        self.t0 = time.perf_counter()
-
-    def step(self) -> None:
-        self.n += 1
-        if self.enabled:
-            fill = int(30 * self.n / self.total)
-            el = time.perf_counter() - self.t0
-            sys.stderr.write(
-                f"\r[{'#' * fill}{'.' * (30 - fill)}] {self.n}/{self.total} files {el:5.1f} s"
-            )
-            sys.stderr.flush()
-
-    def done(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\r" + " " * 60 + "\r")
-            sys.stderr.flush()
 
 
 def _fmt(v: Any, nd: int = 2) -> str:
@@ -304,7 +276,7 @@ def validate(a: argparse.Namespace) -> MetricParams:
     ):
         if getattr(a, lo) >= getattr(a, hi):
             raise ConfigError(f"{_opt(hi)}: must be greater than {_opt(lo)} (an empty window)")
-    if a.jobs < 1:
+    if a.jobs is not None and a.jobs < 1:
         raise ConfigError(f"--jobs: must be >= 1 (got {a.jobs})")
     outs = [("--json", a.json_out if a.json_out != "-" else None), ("--csv", a.csv_out)]
     for opt, path in outs:
@@ -344,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     t0 = time.perf_counter()
     plots: dict[str, dict[str, str]] | None = {} if a.html_out else None
-    rep = run(paths, params, max(1, a.jobs), plots, progress=True, given=a.files)
+    rep = run(paths, params, a.jobs, plots, progress=True, given=a.files)
     el = time.perf_counter() - t0
     to_stdout = a.json_out == "-"
     text = render_terminal(rep, a.per_trial or len(paths) <= 20)

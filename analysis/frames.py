@@ -13,14 +13,16 @@ numpy array without building the DataFrame at all.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from analysis.columns import NAN, Columns, decode
 from recorder import contract
 from recorder.robot_time import robot_seconds, signed_step_ms
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # The topics `analyse` reads: decoded (and their damage counted) at load time.
 EAGER = frozenset(
@@ -75,7 +77,7 @@ class _Topic:
         self.t: np.ndarray | None = None
 
 
-class Frames(Mapping[str, pd.DataFrame]):
+class Frames(Mapping[str, "pd.DataFrame"]):
     """The topics of a trial, in channel order (module docstring)."""
 
     def __init__(self, warnings: list[str]) -> None:
@@ -190,6 +192,8 @@ class Frames(Mapping[str, pd.DataFrame]):
         t = self.robot_t(topic)
         if t is not None:
             cols["t_s"] = t
+        import pandas as pd  # here, not at import: the metrics need no DataFrame
+
         return pd.DataFrame(cols)
 
 
@@ -202,16 +206,12 @@ def _robot_t(d: _Topic, tt: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.nda
     col = d.cols.get("t_robot_ms")
     if col is None:
         return t
-    ms = None
     if None not in col and NAN not in col:  # every record has it (NAN: a key missing)
-        try:
-            ms, has = np.asarray(col, dtype=np.int64), np.ones(len(col), dtype=bool)
-        except (OverflowError, TypeError, ValueError):
-            ms = None
-    if ms is None:
-        ms_col = pd.Series(col)  # the column as the DataFrame will hold it
-        has = ms_col.notna().to_numpy()
-        ms = ms_col.to_numpy()[has].astype(np.int64)
+        has = np.ones(len(col), dtype=bool)
+        ms = np.asarray(col, dtype=np.int64)
+    else:  # where it is not null (as pandas' notna sees a number column)
+        has = np.array([v is not None and v == v for v in col], dtype=bool)
+        ms = np.asarray([v for v, h in zip(col, has, strict=True) if h]).astype(np.int64)
     if has.any():
         t[has] = _anchor_robot_ms(ms, pub[has], tel_pub, tel_ms, tel_t)
     return t

@@ -27,16 +27,18 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from analysis.frames import EAGER, Frames
 from recorder import contract
 from recorder.errors import ScanError, TrialLoadError, os_reason
 from recorder.mcapindex import read_channels
 from recorder.metadata import TrialMetadata
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 @dataclass
@@ -58,7 +60,12 @@ class Trial:
 
     def df(self, topic: str) -> pd.DataFrame:
         """The topic's DataFrame; empty (no rows) when the file has none."""
-        return self.topics.get(topic, pd.DataFrame())
+        df = self.topics.get(topic)
+        if df is None:
+            import pandas as pd  # pandas is imported when a DataFrame is first asked for
+
+            df = pd.DataFrame()
+        return df
 
     def column(self, topic: str, col: str, dtype: Any = None) -> np.ndarray | None:
         """One column of a topic as a numpy array (what `df(topic)[col].to_numpy(dtype)`

@@ -12,7 +12,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import pandas as pd
 
 
 @dataclass(frozen=True)
@@ -95,6 +94,8 @@ def detect_onset(t: np.ndarray, theta: np.ndarray, p: MetricParams) -> float | N
     """
     if len(t) < 3:
         return None
+    import pandas as pd  # only here: the report path never imports pandas otherwise
+
     idx = pd.to_timedelta(t - t[0], unit="s")
     med = (
         pd.Series(theta, index=idx)

@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from analysis import metrics as M
 from analysis.trial_metrics import METRIC_FIELDS, PITCH_FIELDS, TrialResult, analyse
@@ -55,7 +54,7 @@ def summary_stats(values: Iterable[Any]) -> dict[str, float | int | None]:
     out.update(mean=mean, min=float(v.min()), max=float(v.max()))
     if n >= 2:
         sd = float(v.std(ddof=1))
-        half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
+        half = _t_ppf(0.975, n - 1) * sd / math.sqrt(n)
         out.update(std=sd, ci95_low=mean - half, ci95_high=mean + half)
     return out
 
@@ -110,19 +109,32 @@ def welch_p(a: list[float], b: list[float]) -> float | None:
         return None
     if np.var(a, ddof=1) == 0 and np.var(b, ddof=1) == 0:
         return None
+    from scipy import special  # here: scipy.stats alone takes ~1 s to import
+
     with warnings.catch_warnings():
-        # nearly identical samples: scipy warns about precision, the p-value stands
+        # nearly identical samples: the p-value stands
         warnings.simplefilter("ignore", RuntimeWarning)
-        r = stats.ttest_ind(a, b, equal_var=False)
-    p = float(r.pvalue)
+        va, vb = float(np.var(a, ddof=1)) / len(a), float(np.var(b, ddof=1)) / len(b)
+        t = (float(np.mean(a)) - float(np.mean(b))) / math.sqrt(va + vb)
+        df = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))  # Welch's
+        p = float(2 * special.stdtr(df, -abs(t)))  # as scipy.stats.ttest_ind(equal_var=False)
     return p if math.isfinite(p) else None
 
 
+def _t_ppf(q: float, df: float) -> float:
+    """Student's t quantile (scipy.stats.t.ppf), through scipy.special (light to import)."""
+    from scipy import special
+
+    return float(special.stdtrit(df, q))
+
+
 def _power(n: int, d: float, alpha: float) -> float:
+    from scipy import special
+
     df = 2 * n - 2
-    tc = float(stats.t.ppf(1 - alpha / 2, df))
-    ncp = d * math.sqrt(n / 2)
-    return float(stats.nct.sf(tc, df, ncp) + stats.nct.cdf(-tc, df, ncp))
+    tc = _t_ppf(1 - alpha / 2, df)
+    ncp = d * math.sqrt(n / 2)  # the noncentral t: sf(tc) + cdf(-tc)
+    return float((1 - special.nctdtr(df, ncp, tc)) + special.nctdtr(df, ncp, -tc))
 
 
 def power_n(

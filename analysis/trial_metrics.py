@@ -341,24 +341,22 @@ def _pwm(out: _Work, th: np.ndarray, t: np.ndarray, trial: Trial, p: M.MetricPar
     out.entry["warnings"].extend(res.reasons)
 
 
-def _arena_to_cm(trial: Trial, pose: Any) -> npt.NDArray[np.float64] | None:
-    if {"x_cm", "y_cm"} <= set(pose.columns) and pose["x_cm"].notna().all():
-        out: npt.NDArray[np.float64] = pose[["x_cm", "y_cm"]].to_numpy(dtype=float)
-        return out
+def _arena_to_cm(trial: Trial, pose: str) -> npt.NDArray[np.float64] | None:
+    x_cm, y_cm = trial.column(pose, "x_cm", float), trial.column(pose, "y_cm", float)
+    if x_cm is not None and y_cm is not None and not np.isnan(x_cm).any():
+        return np.stack([x_cm, y_cm], axis=1)
     arena = trial.meta.arena
     if arena is None:
         return None
-    xs = pose["x_px"].to_numpy(dtype=float)
-    ys = pose["y_px"].to_numpy(dtype=float)
+    xs, ys = _need(trial, pose, "x_px"), _need(trial, pose, "y_px")
     if arena.homography is not None:
         return M.px_to_cm(xs, ys, homography=np.array(arena.homography))
     if arena.px_per_cm:
         return M.px_to_cm(xs, ys, px_per_cm=float(arena.px_per_cm))
-    mk = trial.df(contract.MARKERS.name)
-    if mk.empty or not arena.marker_size_cm:
+    if contract.MARKERS.name not in trial.topics or not arena.marker_size_cm:
         return None
     sides = []
-    for ms in mk["markers"]:
+    for ms in _need(trial, contract.MARKERS.name, "markers", None):
         for m in ms:
             if m.get("id") == arena.robot_marker_id:
                 c = np.asarray(m["corners_px"], dtype=float)
@@ -369,9 +367,8 @@ def _arena_to_cm(trial: Trial, pose: Any) -> npt.NDArray[np.float64] | None:
 
 
 def _path(out: _Work, trial: Trial) -> None:
-    plan = trial.meta.plan
-    pose = trial.df(contract.POSE.name)
-    if plan is None or pose.empty:
+    plan, pose = trial.meta.plan, contract.POSE.name
+    if plan is None or pose not in trial.topics:
         return
     warnings = out.entry["warnings"]
     if plan.problems:
@@ -384,7 +381,7 @@ def _path(out: _Work, trial: Trial) -> None:
     if pts is None:
         warnings.append("no arena calibration for the pose: path error not computed")
         return
-    t = pose["t_s"].to_numpy(dtype=float)
+    t = _need(trial, pose, "t_s")
     reached = _events(trial, "waypoint_reached")
     t_end = reached[-1] if reached else math.inf
     start_t = (_events(trial, "start") or [-math.inf])[0]

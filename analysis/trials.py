@@ -7,7 +7,9 @@
 Each row holds the trial's metadata (`payload_g`, `trial_index` as numbers)
 and every metric of the report (docs/report.md), `None`/NaN where a metric
 does not apply. Files that could not be analysed are not rows: they are in
-`df.attrs["errors"]`, each `{"file", "error"}`.
+`df.attrs["errors"]`, each `{"file", "error"}`. The files are analysed in
+parallel, one process per core (`jobs=` to choose), with one progress bar on
+a terminal.
 """
 
 from __future__ import annotations
@@ -15,16 +17,18 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from analysis.loader import load_trial
 from analysis.metrics import MetricParams
+from analysis.pool import parallel_map
 from analysis.trial_metrics import ID_KEYS, METRIC_FIELDS, ROW_FLAGS, TrialResult, analyse
 from recorder.campaign import STATE_FILE, discarded_files
 from recorder.contract import TRIAL_KEYS
 from recorder.errors import TrialFileError
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 def expand(paths: Iterable[str | Path]) -> list[Path]:
@@ -143,22 +147,44 @@ def analyse_file(path: str | Path, params: MetricParams | None = None) -> TrialR
     return analyse(load_trial(path), params)
 
 
+def _row(args: tuple[Path, MetricParams | None]) -> tuple[dict[str, Any] | None, str | None]:
+    """One file's row, or why there is none (in a worker process)."""
+    path, params = args
+    try:
+        return analyse_file(path, params).as_dict(), None
+    except TrialFileError as e:
+        return None, e.reason
+    except Exception as e:  # one bad file never costs the others
+        return None, f"could not analyse: {e!r}"
+
+
+def _died(args: tuple[Path, MetricParams | None], exc: BaseException) -> tuple[None, str]:
+    return None, f"could not analyse: the worker process failed: {exc!r}"
+
+
 def load_trials(
-    folder_or_paths: str | Path | Iterable[str | Path], params: MetricParams | None = None
+    folder_or_paths: str | Path | Iterable[str | Path],
+    params: MetricParams | None = None,
+    jobs: int | None = None,
+    progress: bool = True,
 ) -> pd.DataFrame:
-    """One row per trial of a folder (searched recursively) or a list of files."""
+    """One row per trial of a folder (searched recursively) or a list of files, analysed
+    across `jobs` processes (default: one per core); a progress bar on a terminal."""
     if isinstance(folder_or_paths, str | Path):
         folder_or_paths = [folder_or_paths]
+    paths = expand(folder_or_paths)
     rows: list[dict[str, Any]] = []
     errors: list[dict[str, str]] = []
-    for path in expand(folder_or_paths):
-        try:
-            rows.append(analyse_file(path, params).as_dict())
-        except TrialFileError as e:
-            errors.append({"file": str(path), "error": e.reason})
-        except Exception as e:  # one bad file never costs the others
-            errors.append({"file": str(path), "error": f"could not analyse: {e!r}"})
+    work = [(p, params) for p in paths]
+    results = parallel_map(_row, work, _died, jobs, progress)
+    for path, (row, err) in zip(paths, results, strict=True):
+        if row is not None:
+            rows.append(row)
+        else:
+            errors.append({"file": str(path), "error": str(err)})
     rows = count_once(rows)
+    import pandas as pd  # not at import: twip-report (which imports this module) needs none
+
     df = pd.DataFrame.from_records(rows, columns=_columns())
     for col in ("payload_g", "trial_index", "lost_frames"):
         df[col] = pd.to_numeric(df[col])

@@ -1,0 +1,98 @@
+"""One function over many files, across the machine's cores, with one progress bar.
+
+`parallel_map(fn, items)` returns `fn(item)` for every item, in order. It uses a
+process pool sized to the cores this process may run on (forked on Linux, so the
+workers start at once with everything imported); one file, one core or `jobs=1`
+run in this process. A worker that dies costs its own file only: its result is
+`on_error(item, exc)`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def workers(n_items: int, jobs: int | None = None) -> int:
+    """How many processes for `n_items` files: `jobs` if given, else the cores; never more
+    than the files."""
+    return max(1, min(n_items, jobs if jobs is not None else cores()))
+
+
+def _context() -> Any:
+    """fork where it is safe and cheap (Linux, no other thread), else the platform's default."""
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context()
+
+
+def parallel_map(
+    fn: Callable[[T], R],
+    items: Sequence[T],
+    on_error: Callable[[T, BaseException], R],
+    jobs: int | None = None,
+    progress: bool = False,
+) -> list[R]:
+    """`fn` over `items` (module docstring); a progress bar on stderr when `progress`
+    and stderr is a terminal."""
+    n = workers(len(items), jobs)
+    bar = Progress(len(items), progress)
+    out: list[R] = []
+    try:
+        if n == 1:
+            for it in items:
+                out.append(fn(it))
+                bar.step()
+            return out
+        with ProcessPoolExecutor(max_workers=n, mp_context=_context()) as ex:
+            futures = [ex.submit(fn, it) for it in items]
+            for it, fut in zip(items, futures, strict=True):
+                try:
+                    out.append(fut.result())
+                except Exception as exc:  # a worker that died: that file's error only
+                    out.append(on_error(it, exc))
+                bar.step()
+        return out
+    finally:
+        bar.done()
+
+
+class Progress:
+    """A progress bar on stderr when it is a terminal."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total, self.n = total, 0
+        self.enabled = enabled and total > 1 and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def step(self) -> None:
+        self.n += 1
+        if self.enabled:
+            fill = int(30 * self.n / self.total)
+            el = time.perf_counter() - self.t0
+            sys.stderr.write(
+                f"\r[{'#' * fill}{'.' * (30 - fill)}] {self.n}/{self.total} files {el:5.1f} s"
+            )
+            sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\r" + " " * 60 + "\r")
+            sys.stderr.flush()

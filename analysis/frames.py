@@ -1,10 +1,11 @@
 """A trial's topics as columns, and their DataFrames built once, on first access.
 
 `Frames` is the `Trial.topics` mapping that `load_trial` returns. The topics the
-metrics read (`EAGER`) are decoded and checked at load time, so their damage is in
-the trial's warnings at once; the others (the simulator's ground truth, the
-planner's targets, robot text lines, unknown topics) are decoded on first access,
-and a warning about their damage joins the trial's warnings then. Each topic's
+metrics read (`EAGER`) are read, decoded and checked at load time, so their damage
+is in the trial's warnings at once; the others (the simulator's ground truth, the
+planner's targets, robot text lines, unknown topics) are read from the file and
+decoded on first access (all of them at once), and a warning about their damage
+joins the trial's warnings then. Each topic's
 DataFrame is built in one go, on first access, with `t_s` on robot time
 (docs/file-format.md, "Time"); `column(topic, name)` hands a column over as a
 numpy array without building the DataFrame at all.
@@ -12,7 +13,7 @@ numpy array without building the DataFrame at all.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -80,8 +81,12 @@ class _Topic:
 class Frames(Mapping[str, "pd.DataFrame"]):
     """The topics of a trial, in channel order (module docstring)."""
 
-    def __init__(self, warnings: list[str]) -> None:
+    def __init__(
+        self, warnings: list[str], fetch: Callable[[set[str]], dict[str, list[_Raw]]] | None = None
+    ) -> None:
         self.warnings = warnings  # the trial's: undecodable messages are counted here
+        self._fetch = fetch  # reads the messages of topics added `later`, when first asked for
+        self._later: set[str] = set()
         self._order: dict[str, None] = {}
         self._topics: dict[str, _Topic] = {}
         self._raw: dict[str, list[_Raw]] = {}  # not decoded yet
@@ -113,13 +118,22 @@ class Frames(Mapping[str, "pd.DataFrame"]):
             log, pub = log[idx], pub[idx]
         self._topics[topic] = _Topic(cols, log, pub)  # a later channel of the topic wins
 
+    def later(self, topic: str) -> None:
+        """A topic in the file, read (with the others added so) on first access."""
+        self._order.setdefault(topic, None)
+        self._later.add(topic)
+
     def _topic(self, topic: str) -> _Topic | None:
+        if topic in self._later and self._fetch is not None:
+            later, self._later = self._later, set()
+            for t, raws in self._fetch(later).items():
+                self._raw.setdefault(t, []).extend(raws)
         for raw in self._raw.pop(topic, ()):
             self._decode(topic, raw)
         return self._topics.get(topic)
 
     def _all(self) -> list[str]:
-        for topic in list(self._raw):
+        for topic in list(self._order):
             self._topic(topic)
         return [t for t in self._order if t in self._topics]
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,6 +35,7 @@ from analysis.frames import EAGER, Frames
 from recorder import contract
 from recorder.errors import ScanError, TrialLoadError, os_reason
 from recorder.mcapindex import read_channels
+from recorder.mcapscan import Scan
 from recorder.metadata import TrialMetadata
 
 if TYPE_CHECKING:
@@ -122,12 +123,7 @@ def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:
     def want(topic: str) -> bool:
         return topic != contract.CAMERA_IMAGE_TOPIC and (topics is None or topic in topics)
 
-    try:
-        scan = read_channels(str(path), want)
-    except OSError as e:
-        raise TrialLoadError(f"cannot open: {os_reason(e)}", path) from e
-    except ScanError as e:
-        raise TrialLoadError(getattr(e, "reason", str(e)), path) from e
+    scan = _read(path, lambda t: want(t) and t in EAGER)
     warnings: list[str] = list(scan.warnings)  # damaged, refused, duplicated chunks
     n_msgs = sum(scan.counts.values())
     if not scan.finished:
@@ -143,19 +139,41 @@ def load_trial(path: str | Path, topics: set[str] | None = None) -> Trial:
         warnings.append(
             f"unfinished file (the recorder did not close it): recovered {n_msgs} messages{salv}"
         )
-    frames = Frames(warnings)
+
+    def fetch(later: set[str]) -> dict[str, list[tuple[list[bytes], list[int], list[int]]]]:
+        s = _read(path, lambda t: t in later)
+        warnings.extend(w for w in s.warnings if w not in warnings)
+        return {
+            ch.topic: [(s.data[cid], s.log[cid], s.pub[cid])]
+            for cid, ch in s.channels.items()
+            if ch.message_encoding == contract.JSON_ENCODING and s.data.get(cid)
+        }
+
+    frames = Frames(warnings, fetch)
     camera = 0
     for cid, ch in scan.channels.items():
         if ch.topic == contract.CAMERA_IMAGE_TOPIC:
             camera = scan.counts.get(cid, 0)
+        elif ch.message_encoding != contract.JSON_ENCODING or not want(ch.topic):
             continue
-        if ch.message_encoding != contract.JSON_ENCODING or not scan.data.get(cid):
-            continue
-        frames.add(ch.topic, scan.data[cid], scan.log[cid], scan.pub[cid], ch.topic in EAGER)
+        elif ch.topic not in EAGER:
+            if scan.counts.get(cid):
+                frames.later(ch.topic)
+        elif scan.data.get(cid):
+            frames.add(ch.topic, scan.data[cid], scan.log[cid], scan.pub[cid], True)
     tel_wanted = topics is None or contract.TELEMETRY.name in topics
     if tel_wanted and contract.TELEMETRY.name not in frames and (scan.warnings or warnings):
         raise TrialLoadError("no usable telemetry: " + "; ".join(warnings), path)
     return Trial(path, scan.metadata, frames, warnings, scan.finished, camera)
+
+
+def _read(path: Path, want: Callable[[str], bool]) -> Scan:
+    try:
+        return read_channels(str(path), want)
+    except OSError as e:
+        raise TrialLoadError(f"cannot open: {os_reason(e)}", path) from e
+    except ScanError as e:
+        raise TrialLoadError(getattr(e, "reason", str(e)), path) from e
 
 
 def clock_drift_ppm(trial: Trial) -> float | None:

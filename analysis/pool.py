@@ -3,8 +3,9 @@
 `parallel_map(fn, items)` returns `fn(item)` for every item, in order. It uses a
 process pool sized to the cores this process may run on (forked on Linux, so the
 workers start at once with everything imported); one file, one core or `jobs=1`
-run in this process. A worker that dies costs its own file only: its result is
-`on_error(item, exc)`.
+run in this process. A worker that dies costs its own file only: the files the
+broken pool did not finish are run again, each alone in a process of its own, and
+the one that dies again gets `on_error(item, exc)`.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -61,14 +63,25 @@ def parallel_map(
                 out.append(fn(it))
                 bar.step()
             return out
-        with ProcessPoolExecutor(max_workers=n, mp_context=_context()) as ex:
+        ctx = _context()
+        broken: list[int] = []
+        with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as ex:
             futures = [ex.submit(fn, it) for it in items]
-            for it, fut in zip(items, futures, strict=True):
+            for i, (it, fut) in enumerate(zip(items, futures, strict=True)):
                 try:
                     out.append(fut.result())
-                except Exception as exc:  # a worker that died: that file's error only
+                except BrokenProcessPool:  # a worker died: whose file it was is not known
+                    out.append(on_error(it, BrokenProcessPool()))
+                    broken.append(i)
+                except Exception as exc:
                     out.append(on_error(it, exc))
                 bar.step()
+        for i in broken:  # each file the dead pool left, alone in a process of its own
+            with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as one:
+                try:
+                    out[i] = one.submit(fn, items[i]).result()
+                except Exception as exc:
+                    out[i] = on_error(items[i], exc)
         return out
     finally:
         bar.done()

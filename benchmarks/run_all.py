@@ -11,6 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_ccu
 import bench_decoder
 import bench_hostile
+import bench_load
 import bench_memory
 import bench_recorder_cpu
 import bench_report
@@ -22,6 +23,7 @@ if __name__ == "__main__":
         bench_decoder,
         bench_sim,
         bench_report,
+        bench_load,
         bench_recorder_cpu,
         bench_web,
         bench_memory,

@@ -25,7 +25,7 @@ import struct
 import threading
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import zstandard
@@ -58,6 +58,8 @@ _REC = struct.Struct("<BQ")
 _CHUNK_INDEX = struct.Struct("<QQQQ")  # start and end time, chunk offset, chunk length
 _STATS = struct.Struct("<QHIIIIQQ")
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_U16_U64 = struct.Struct("<HQ")
+_MSG_INDEX = struct.Struct("<BQHI")  # opcode, length, channel id, entries' byte length
 _LOCAL = threading.local()  # a zstd decompressor per thread (one is not thread-safe)
 _ENTRY = np.dtype([("log", "<u8"), ("off", "<u8")])  # a message index entry
 
@@ -68,6 +70,7 @@ class _Chunk:
     length: int  # of the chunk record, header included
     index_length: int  # of its message index records, after it
     index_offsets: dict[int, int]  # channel id -> offset of its message index record
+    entries: dict[int, int] = field(default_factory=dict)  # channel id -> messages (checked)
 
 
 @dataclass
@@ -144,11 +147,10 @@ def _indexed(mv: memoryview, want: Callable[[str], bool]) -> Scan | None:
         scan.log[cid], scan.pub[cid], scan.data[cid] = [], [], []
     scan.counts = {cid: 0 for cid in scan.channels}
     for ch in summary.chunks:
-        for cid, io in ch.index_offsets.items():
+        for cid, k in ch.entries.items():
             if cid not in scan.channels:
                 return None
-            (ln,) = _U32.unpack_from(mv, io + 11)
-            scan.counts[cid] += ln // 16
+            scan.counts[cid] += k
     if not _read_chunks(mv, sorted(summary.chunks, key=lambda c: c.offset), keep, scan):
         return None
     nonzero = {k: v for k, v in summary.counts.items() if v}
@@ -192,7 +194,7 @@ def _u16_u64_map(buf: memoryview, off: int) -> dict[int, int]:
     (n,) = _U32.unpack_from(buf, off)
     if n % 10 or off + 4 + n > len(buf):
         raise _Damaged("bad map")
-    return {k: v for k, v in (struct.unpack_from("<HQ", buf, off + 4 + i) for i in range(0, n, 10))}
+    return dict(_U16_U64.iter_unpack(buf[off + 4 : off + 4 + n]))
 
 
 def _tiles(mv: memoryview, s: _Summary, data_end: int) -> bool:
@@ -217,13 +219,12 @@ def _tiles(mv: memoryview, s: _Summary, data_end: int) -> bool:
             return False
         idx_lo, idx_hi = c.offset + c.length, c.offset + c.length + c.index_length
         for cid, io in c.index_offsets.items():
-            op, ln = _REC.unpack_from(mv, io)
-            if op != OP_MESSAGE_INDEX or not idx_lo <= io < io + 9 + ln <= idx_hi:
+            if not idx_lo <= io <= idx_hi - 15:
                 return False
-            (ch,) = _U16.unpack_from(mv, io + 9)
-            (n,) = _U32.unpack_from(mv, io + 11)
-            if ch != cid or n % 16 or 6 + n != ln:
+            op, ln, ch, n = _MSG_INDEX.unpack_from(mv, io)
+            if op != OP_MESSAGE_INDEX or io + 9 + ln > idx_hi or ch != cid or n % 16 or 6 + n != ln:
                 return False
+            c.entries[cid] = n // 16
     return True
 
 
@@ -269,7 +270,7 @@ def _read_chunks(mv: memoryview, chunks: list[_Chunk], keep: set[int], scan: Sca
         for cid in wanted:
             io = c.index_offsets[cid]
             starts.append(io + 15)
-            counts.append(_U32.unpack_from(mv, io + 11)[0] // 16)
+            counts.append(c.entries[cid])
             cid_of.append(cid)
             blob_of.append(len(blobs))
         blobs.append(inner)

@@ -81,8 +81,8 @@ def test_parallel_map_keeps_order_and_sizes_to_the_files() -> None:
         x * x for x in range(20)
     ]
     assert workers(1) == 1 and workers(100, 3) == 3 and workers(2, 8) == 2
-    got = parallel_map(_fails, [1, 2, 3], lambda _x, _e: -1, jobs=2)
-    assert got[2] == -1  # the file whose worker died is an error, never a crash
+    got = parallel_map(_fails, [1, 2, 3, 4, 5], lambda _x, _e: -1, jobs=2)
+    assert got == [1, 2, -1, 4, 5]  # the file whose worker died is an error, only that one
 
 
 def test_twip_report_draws_one_progress_bar_on_a_terminal(tmp_path: Path) -> None:

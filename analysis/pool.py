@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
@@ -64,27 +64,38 @@ def parallel_map(
                 bar.step()
             return out
         ctx = _context()
+        res: dict[int, R] = {}
         broken: list[int] = []
+        size = max(1, -(-len(items) // (n * _BATCHES)))  # a few batches a worker: less IPC
+        batches = [list(range(i, min(i + size, len(items)))) for i in range(0, len(items), size)]
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as ex:
-            futures = [ex.submit(fn, it) for it in items]
-            for i, (it, fut) in enumerate(zip(items, futures, strict=True)):
+            futures = {ex.submit(_batch, fn, [items[i] for i in b]): b for b in batches}
+            for fut in as_completed(futures):
+                idx = futures[fut]
                 try:
-                    out.append(fut.result())
+                    res.update(zip(idx, fut.result(), strict=True))
                 except BrokenProcessPool:  # a worker died: whose file it was is not known
-                    out.append(on_error(it, BrokenProcessPool()))
-                    broken.append(i)
+                    broken += idx
                 except Exception as exc:
-                    out.append(on_error(it, exc))
-                bar.step()
-        for i in broken:  # each file the dead pool left, alone in a process of its own
+                    res.update((i, on_error(items[i], exc)) for i in idx)
+                for _ in idx:
+                    bar.step()
+        for i in sorted(broken):  # each file the dead pool left, alone in a process of its own
             with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as one:
                 try:
-                    out[i] = one.submit(fn, items[i]).result()
+                    res[i] = one.submit(fn, items[i]).result()
                 except Exception as exc:
-                    out[i] = on_error(items[i], exc)
-        return out
+                    res[i] = on_error(items[i], exc)
+        return [res[i] for i in range(len(items))]
     finally:
         bar.done()
+
+
+_BATCHES = 4  # batches per worker
+
+
+def _batch(fn: Callable[[T], R], items: list[T]) -> list[R]:
+    return [fn(it) for it in items]
 
 
 class Progress:

@@ -61,7 +61,7 @@ _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _U16_U64 = struct.Struct("<HQ")
 _MSG_INDEX = struct.Struct("<BQHI")  # opcode, length, channel id, entries' byte length
 _LOCAL = threading.local()  # a zstd decompressor per thread (one is not thread-safe)
-_ENTRY = np.dtype([("log", "<u8"), ("off", "<u8")])  # a message index entry
+_BATCH_BYTES = 8 * 1024 * 1024  # decompressed chunk bytes gathered in one pass
 
 
 @dataclass
@@ -254,22 +254,35 @@ def _new_zstd() -> zstandard.ZstdDecompressor:
 
 def _read_chunks(mv: memoryview, chunks: list[_Chunk], keep: set[int], scan: Scan) -> bool:
     """The wanted channels' messages of the chunks that hold them, in file order, gathered
-    through the message indexes in one vectorised pass; False when anything does not check."""
+    through the message indexes in one vectorised pass per batch of chunks (at most
+    `_BATCH_BYTES` decompressed, plus one chunk, held at once); False when anything does
+    not check."""
+    batch: list[tuple[_Chunk, bytes]] = []
+    held = 0
+    for c in chunks:
+        if not keep & c.index_offsets.keys():
+            continue
+        inner = _inflate(mv, c)
+        if inner is None:
+            return False
+        batch.append((c, inner))
+        held += len(inner)
+        if held >= _BATCH_BYTES:
+            if not _gather(mv, batch, keep, scan):
+                return False
+            batch, held = [], 0
+    return _gather(mv, batch, keep, scan)
+
+
+def _gather(mv: memoryview, batch: list[tuple[_Chunk, bytes]], keep: set[int], scan: Scan) -> bool:
     blobs: list[bytes] = []
     starts: list[int] = []  # per (chunk, wanted channel): file offset of its first index entry
     counts: list[int] = []
     cid_of: list[int] = []
     blob_of: list[int] = []
-    for c in chunks:
-        wanted = keep & c.index_offsets.keys()
-        if not wanted:
-            continue
-        inner = _inflate(mv, c)
-        if inner is None:
-            return False
-        for cid in wanted:
-            io = c.index_offsets[cid]
-            starts.append(io + 15)
+    for c, inner in batch:
+        for cid in keep & c.index_offsets.keys():
+            starts.append(c.index_offsets[cid] + 15)
             counts.append(c.entries[cid])
             cid_of.append(cid)
             blob_of.append(len(blobs))
@@ -277,8 +290,9 @@ def _read_chunks(mv: memoryview, chunks: list[_Chunk], keep: set[int], scan: Sca
     total = sum(counts)
     if not total:
         return True
-    data = b"".join(blobs)
     sizes = np.array([len(b) for b in blobs], np.int64)
+    data = blobs[0] if len(blobs) == 1 else b"".join(blobs)
+    del batch[:], blobs[:]  # the chunks now live in `data` alone
     base = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     n = np.array(counts, np.int64)
     first = np.repeat(np.cumsum(n) - n, n)

@@ -290,3 +290,13 @@ def test_a_lazy_topic_counts_its_damage_when_first_read(tmp_path: Path) -> None:
     assert len(tr.df(contract.SIM_TRUTH.name)) == 20
     assert tr.warnings == ["1 /sim/truth messages undecodable, skipped"]
     assert list(tr.topics) == [TEL, contract.SIM_TRUTH.name]
+
+
+def test_chunks_are_gathered_in_bounded_batches(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A camera file's chunks all hold telemetry: they are gathered a few MiB at a time,
+    never all held at once; batch boundaries change nothing."""
+    import recorder.mcapindex as mi
+
+    monkeypatch.setattr(mi, "_BATCH_BYTES", 30_000)  # a batch every chunk or two
+    for path in SAMPLES[:4]:
+        same(scan_file(str(path)), read_channels(str(path)))

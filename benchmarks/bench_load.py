@@ -1,7 +1,8 @@
 """Load speed (docs/performance.md): `load_trials` against the naive loop a researcher writes
 (mcap's reader + json.loads per telemetry message, telemetry only), and `twip-report DIR`
 wall time with process start, over the sample trials and over the report benchmark's
-matrix (65 files), all in one run. Each figure is the best of `REPEATS`, interleaved.
+matrix (65 files), all in one run. Each figure is the best of `REPEATS`, interleaved; the
+CPU time of both loops in one process is printed beside, a figure a busy machine moves less.
 
 Targets (2 cores): load_trials >= 3x the naive loop (stretch 10x); twip-report over the
 matrix <= 1 s wall."""
@@ -44,9 +45,15 @@ def _report_cmd(folder: Path, out: Path) -> list[str]:
 
 def measure(name: str, folder: Path) -> dict[str, float]:
     files = sorted(folder.glob("*.mcap"))
-    naive_s = ours_s = wall = float("inf")
+    naive_s = ours_s = wall = naive_cpu = ours_cpu = float("inf")
     samples = 0
     for _ in range(REPEATS):
+        c0 = time.process_time()
+        sum(naive_load(f) for f in files)
+        naive_cpu = min(naive_cpu, time.process_time() - c0)
+        c0 = time.process_time()
+        load_trials(files, jobs=1, progress=False)
+        ours_cpu = min(ours_cpu, time.process_time() - c0)
         t0 = time.perf_counter()
         samples = sum(naive_load(f) for f in files)
         naive_s = min(naive_s, time.perf_counter() - t0)
@@ -67,9 +74,14 @@ def measure(name: str, folder: Path) -> dict[str, float]:
         f"= {ratio:.1f}x the naive loop; target >= 3x [{ok}], stretch 10x "
         f"[{'ok' if ratio >= 10 else 'not reached'}]"
     )
+    print(
+        f"load: {name}: CPU time in one process (less sensitive to a busy machine): naive "
+        f"{naive_cpu / len(files) * 1000:.2f} ms/file, load_trials(jobs=1) "
+        f"{ours_cpu / len(files) * 1000:.2f} ms/file = {naive_cpu / ours_cpu:.1f}x"
+    )
     print(f"load: {name}: twip-report DIR {wall:.2f} s wall, process start included")
     return {f"{name}_naive_s": naive_s, f"{name}_load_trials_s": ours_s, f"{name}_ratio": ratio,
-            f"{name}_report_wall_s": wall}  # fmt: skip
+            f"{name}_report_wall_s": wall, f"{name}_cpu_ratio": naive_cpu / ours_cpu}  # fmt: skip
 
 
 def main() -> dict[str, float]:

@@ -2,14 +2,16 @@
 
 `parallel_map(fn, items)` returns `fn(item)` for every item, in order. It uses a
 process pool sized to the cores this process may run on (forked on Linux, so the
-workers start at once with everything imported); one file, one core or `jobs=1`
-run in this process. A worker that dies costs its own file only: the files the
+workers start at once with everything imported), with at least
+`MIN_FILES_PER_WORKER` files a worker; one file, one core, a few files or
+`jobs=1` run in this process. A worker that dies costs its own file only: the files the
 broken pool did not finish are run again, each alone in a process of its own, and
 the one that dies again gets `on_error(item, exc)`.
 """
 
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import os
 import sys
@@ -32,10 +34,18 @@ def cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+# Below this many files a worker, a process costs more than it saves (forking a process
+# that holds numpy, and the worker's first touches of the memory it shares, ~10-30 ms,
+# against ~3 ms a trial file): fewer workers, down to none.
+MIN_FILES_PER_WORKER = 16
+
+
 def workers(n_items: int, jobs: int | None = None) -> int:
-    """How many processes for `n_items` files: `jobs` if given, else the cores; never more
-    than the files."""
-    return max(1, min(n_items, jobs if jobs is not None else cores()))
+    """How many processes for `n_items` files: `jobs` if given (never more than the files);
+    else one per core, as long as each gets `MIN_FILES_PER_WORKER` files."""
+    if jobs is not None:
+        return max(1, min(n_items, jobs))
+    return max(1, min(cores(), n_items // MIN_FILES_PER_WORKER))
 
 
 def _context() -> Any:
@@ -68,8 +78,13 @@ def parallel_map(
         broken: list[int] = []
         size = max(1, -(-len(items) // (n * _BATCHES)))  # a few batches a worker: less IPC
         batches = [list(range(i, min(i + size, len(items)))) for i in range(0, len(items), size)]
-        with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as ex:
+        gc.freeze()  # the workers' collector never walks (so never copies) what they inherit
+        try:
+            ex = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
             futures = {ex.submit(_batch, fn, [items[i] for i in b]): b for b in batches}
+        finally:
+            gc.unfreeze()
+        with ex:
             for fut in as_completed(futures):
                 idx = futures[fut]
                 try:

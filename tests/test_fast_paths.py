@@ -17,7 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from analysis import load_trials
-from analysis.pool import parallel_map, workers
+from analysis.pool import cores, parallel_map, workers
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = sorted((ROOT / "sample_logs").glob("2026*.mcap"))
@@ -81,6 +81,8 @@ def test_parallel_map_keeps_order_and_sizes_to_the_files() -> None:
         x * x for x in range(20)
     ]
     assert workers(1) == 1 and workers(100, 3) == 3 and workers(2, 8) == 2
+    assert workers(15) == 1  # a few files: a process would cost more than it saves
+    assert workers(64) == min(cores(), 4)
     got = parallel_map(_fails, [1, 2, 3, 4, 5], lambda _x, _e: -1, jobs=2)
     assert got == [1, 2, -1, 4, 5]  # the file whose worker died is an error, only that one
 

@@ -65,7 +65,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--jobs",
         type=int,
         metavar="N",
-        help="processes to analyse with (default: one per core, at most one per file)",
+        help="processes to analyse with (default: one per core while each gets 16 files; "
+        "fewer files: this process alone)",
     )
     ap.add_argument(
         "--per-trial",

@@ -1,10 +1,11 @@
 """A trial's topics as columns, and their DataFrames built once, on first access.
 
 `Frames` is the `Trial.topics` mapping that `load_trial` returns. The topics the
-metrics read (`EAGER`) are decoded and checked at load time, so their damage is in
-the trial's warnings at once; the others (the simulator's ground truth, the
-planner's targets, robot text lines, unknown topics) are decoded on first access,
-and a warning about their damage joins the trial's warnings then. Each topic's
+metrics read (`EAGER`) are read, decoded and checked at load time, so their damage
+is in the trial's warnings at once; the others (the simulator's ground truth, the
+planner's targets, robot text lines, unknown topics) are read from the file and
+decoded on first access (all of them at once), and a warning about their damage
+joins the trial's warnings then. Each topic's
 DataFrame is built in one go, on first access, with `t_s` on robot time
 (docs/file-format.md, "Time"); `column(topic, name)` hands a column over as a
 numpy array without building the DataFrame at all.
@@ -12,15 +13,17 @@ numpy array without building the DataFrame at all.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
-from typing import Any
+from collections.abc import Callable, Iterator, Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from analysis.columns import NAN, Columns, decode
 from recorder import contract
 from recorder.robot_time import robot_seconds, signed_step_ms
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # The topics `analyse` reads: decoded (and their damage counted) at load time.
 EAGER = frozenset(
@@ -75,11 +78,15 @@ class _Topic:
         self.t: np.ndarray | None = None
 
 
-class Frames(Mapping[str, pd.DataFrame]):
+class Frames(Mapping[str, "pd.DataFrame"]):
     """The topics of a trial, in channel order (module docstring)."""
 
-    def __init__(self, warnings: list[str]) -> None:
+    def __init__(
+        self, warnings: list[str], fetch: Callable[[set[str]], dict[str, list[_Raw]]] | None = None
+    ) -> None:
         self.warnings = warnings  # the trial's: undecodable messages are counted here
+        self._fetch = fetch  # reads the messages of topics added `later`, when first asked for
+        self._later: set[str] = set()
         self._order: dict[str, None] = {}
         self._topics: dict[str, _Topic] = {}
         self._raw: dict[str, list[_Raw]] = {}  # not decoded yet
@@ -111,13 +118,22 @@ class Frames(Mapping[str, pd.DataFrame]):
             log, pub = log[idx], pub[idx]
         self._topics[topic] = _Topic(cols, log, pub)  # a later channel of the topic wins
 
+    def later(self, topic: str) -> None:
+        """A topic in the file, read (with the others added so) on first access."""
+        self._order.setdefault(topic, None)
+        self._later.add(topic)
+
     def _topic(self, topic: str) -> _Topic | None:
+        if topic in self._later and self._fetch is not None:
+            later, self._later = self._later, set()
+            for t, raws in self._fetch(later).items():
+                self._raw.setdefault(t, []).extend(raws)
         for raw in self._raw.pop(topic, ()):
             self._decode(topic, raw)
         return self._topics.get(topic)
 
     def _all(self) -> list[str]:
-        for topic in list(self._raw):
+        for topic in list(self._order):
             self._topic(topic)
         return [t for t in self._order if t in self._topics]
 
@@ -190,6 +206,8 @@ class Frames(Mapping[str, pd.DataFrame]):
         t = self.robot_t(topic)
         if t is not None:
             cols["t_s"] = t
+        import pandas as pd  # here, not at import: the metrics need no DataFrame
+
         return pd.DataFrame(cols)
 
 
@@ -202,16 +220,12 @@ def _robot_t(d: _Topic, tt: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.nda
     col = d.cols.get("t_robot_ms")
     if col is None:
         return t
-    ms = None
     if None not in col and NAN not in col:  # every record has it (NAN: a key missing)
-        try:
-            ms, has = np.asarray(col, dtype=np.int64), np.ones(len(col), dtype=bool)
-        except (OverflowError, TypeError, ValueError):
-            ms = None
-    if ms is None:
-        ms_col = pd.Series(col)  # the column as the DataFrame will hold it
-        has = ms_col.notna().to_numpy()
-        ms = ms_col.to_numpy()[has].astype(np.int64)
+        has = np.ones(len(col), dtype=bool)
+        ms = np.asarray(col, dtype=np.int64)
+    else:  # where it is not null (as pandas' notna sees a number column)
+        has = np.array([v is not None and v == v for v in col], dtype=bool)
+        ms = np.asarray([v for v, h in zip(col, has, strict=True) if h]).astype(np.int64)
     if has.any():
         t[has] = _anchor_robot_ms(ms, pub[has], tel_pub, tel_ms, tel_t)
     return t

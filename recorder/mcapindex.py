@@ -25,7 +25,7 @@ import struct
 import threading
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import zstandard
@@ -58,8 +58,10 @@ _REC = struct.Struct("<BQ")
 _CHUNK_INDEX = struct.Struct("<QQQQ")  # start and end time, chunk offset, chunk length
 _STATS = struct.Struct("<QHIIIIQQ")
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_U16_U64 = struct.Struct("<HQ")
+_MSG_INDEX = struct.Struct("<BQHI")  # opcode, length, channel id, entries' byte length
 _LOCAL = threading.local()  # a zstd decompressor per thread (one is not thread-safe)
-_ENTRY = np.dtype([("log", "<u8"), ("off", "<u8")])  # a message index entry
+_BATCH_BYTES = 8 * 1024 * 1024  # decompressed chunk bytes gathered in one pass
 
 
 @dataclass
@@ -68,6 +70,7 @@ class _Chunk:
     length: int  # of the chunk record, header included
     index_length: int  # of its message index records, after it
     index_offsets: dict[int, int]  # channel id -> offset of its message index record
+    entries: dict[int, int] = field(default_factory=dict)  # channel id -> messages (checked)
 
 
 @dataclass
@@ -144,11 +147,10 @@ def _indexed(mv: memoryview, want: Callable[[str], bool]) -> Scan | None:
         scan.log[cid], scan.pub[cid], scan.data[cid] = [], [], []
     scan.counts = {cid: 0 for cid in scan.channels}
     for ch in summary.chunks:
-        for cid, io in ch.index_offsets.items():
+        for cid, k in ch.entries.items():
             if cid not in scan.channels:
                 return None
-            (ln,) = _U32.unpack_from(mv, io + 11)
-            scan.counts[cid] += ln // 16
+            scan.counts[cid] += k
     if not _read_chunks(mv, sorted(summary.chunks, key=lambda c: c.offset), keep, scan):
         return None
     nonzero = {k: v for k, v in summary.counts.items() if v}
@@ -192,7 +194,7 @@ def _u16_u64_map(buf: memoryview, off: int) -> dict[int, int]:
     (n,) = _U32.unpack_from(buf, off)
     if n % 10 or off + 4 + n > len(buf):
         raise _Damaged("bad map")
-    return {k: v for k, v in (struct.unpack_from("<HQ", buf, off + 4 + i) for i in range(0, n, 10))}
+    return dict(_U16_U64.iter_unpack(buf[off + 4 : off + 4 + n]))
 
 
 def _tiles(mv: memoryview, s: _Summary, data_end: int) -> bool:
@@ -217,13 +219,12 @@ def _tiles(mv: memoryview, s: _Summary, data_end: int) -> bool:
             return False
         idx_lo, idx_hi = c.offset + c.length, c.offset + c.length + c.index_length
         for cid, io in c.index_offsets.items():
-            op, ln = _REC.unpack_from(mv, io)
-            if op != OP_MESSAGE_INDEX or not idx_lo <= io < io + 9 + ln <= idx_hi:
+            if not idx_lo <= io <= idx_hi - 15:
                 return False
-            (ch,) = _U16.unpack_from(mv, io + 9)
-            (n,) = _U32.unpack_from(mv, io + 11)
-            if ch != cid or n % 16 or 6 + n != ln:
+            op, ln, ch, n = _MSG_INDEX.unpack_from(mv, io)
+            if op != OP_MESSAGE_INDEX or io + 9 + ln > idx_hi or ch != cid or n % 16 or 6 + n != ln:
                 return False
+            c.entries[cid] = n // 16
     return True
 
 
@@ -253,31 +254,45 @@ def _new_zstd() -> zstandard.ZstdDecompressor:
 
 def _read_chunks(mv: memoryview, chunks: list[_Chunk], keep: set[int], scan: Scan) -> bool:
     """The wanted channels' messages of the chunks that hold them, in file order, gathered
-    through the message indexes in one vectorised pass; False when anything does not check."""
+    through the message indexes in one vectorised pass per batch of chunks (at most
+    `_BATCH_BYTES` decompressed, plus one chunk, held at once); False when anything does
+    not check."""
+    batch: list[tuple[_Chunk, bytes]] = []
+    held = 0
+    for c in chunks:
+        if not keep & c.index_offsets.keys():
+            continue
+        inner = _inflate(mv, c)
+        if inner is None:
+            return False
+        batch.append((c, inner))
+        held += len(inner)
+        if held >= _BATCH_BYTES:
+            if not _gather(mv, batch, keep, scan):
+                return False
+            batch, held = [], 0
+    return _gather(mv, batch, keep, scan)
+
+
+def _gather(mv: memoryview, batch: list[tuple[_Chunk, bytes]], keep: set[int], scan: Scan) -> bool:
     blobs: list[bytes] = []
     starts: list[int] = []  # per (chunk, wanted channel): file offset of its first index entry
     counts: list[int] = []
     cid_of: list[int] = []
     blob_of: list[int] = []
-    for c in chunks:
-        wanted = keep & c.index_offsets.keys()
-        if not wanted:
-            continue
-        inner = _inflate(mv, c)
-        if inner is None:
-            return False
-        for cid in wanted:
-            io = c.index_offsets[cid]
-            starts.append(io + 15)
-            counts.append(_U32.unpack_from(mv, io + 11)[0] // 16)
+    for c, inner in batch:
+        for cid in keep & c.index_offsets.keys():
+            starts.append(c.index_offsets[cid] + 15)
+            counts.append(c.entries[cid])
             cid_of.append(cid)
             blob_of.append(len(blobs))
         blobs.append(inner)
     total = sum(counts)
     if not total:
         return True
-    data = b"".join(blobs)
     sizes = np.array([len(b) for b in blobs], np.int64)
+    data = blobs[0] if len(blobs) == 1 else b"".join(blobs)
+    del batch[:], blobs[:]  # the chunks now live in `data` alone
     base = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     n = np.array(counts, np.int64)
     first = np.repeat(np.cumsum(n) - n, n)

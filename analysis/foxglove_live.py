@@ -16,6 +16,7 @@ foxglove-sdk is imported only when `--foxglove` is given.
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 from recorder.errors import TwipError
@@ -26,6 +27,8 @@ DEFAULT_PORT = 8765
 HOST = "127.0.0.1"
 POLL_S = 0.05
 DRAIN_S = 5.0  # after the trial, how long the thread may take to serve the file's last chunks
+FLUSH_S = 0.3  # then how long the clients get to receive the last messages
+STOP_S = 2.0  # how long the end of the trial waits for the server to stop
 
 
 class FoxgloveParticipant:
@@ -103,7 +106,12 @@ class FoxgloveParticipant:
         self._done.set()
         if self._thread is not None:
             self._thread.join(DRAIN_S)
-        self.server.stop()
+            time.sleep(FLUSH_S)  # the SDK sends asynchronously: let the last messages leave
+        # The SDK's stop closes every client gracefully, which waits (~50 s) on a client that
+        # stopped reading: in a daemon thread, so the recorder's end never waits for it long
+        stopper = threading.Thread(target=self.server.stop, name="twip-foxglove-stop", daemon=True)
+        stopper.start()
+        stopper.join(STOP_S)
 
     # ------------------------------------------------------------------ the thread
     def _serve(self, path: str) -> None:

@@ -137,7 +137,9 @@ def test_a_file_that_stops_growing_without_a_footer_ends_the_stream(
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)")
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
 def test_the_live_page_scrolls_shows_frames_and_turns_into_the_trial_page(
     served: tuple[str, Path],
 ) -> None:
@@ -157,16 +159,24 @@ def test_the_live_page_scrolls_shows_frames_and_turns_into_the_trial_page(
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
         page.on("console", lambda m: console.append(m.text))
-        page.goto(f"{url}/?token={TOKEN}")  # the cookie the EventSource carries
-        page.goto(f"{url}/live/page/{p.name}")
+        # ?token=: the server sets the cookie that the page's EventSource then carries
+        page.goto(f"{url}/live/page/{p.name}?token={TOKEN}")
         page.wait_for_load_state("load")
         pitch = page.locator("#live-pitch")
         img = page.locator("#live-frame")
         _wait(lambda: int(pitch.get_attribute("data-samples") or 0) > 10, "telemetry samples")
         _wait(lambda: int(img.get_attribute("data-n") or -1) >= 0, "a camera frame")
-        t1, n1, shot1 = _float(pitch.get_attribute("data-t-right")), img.get_attribute("data-n"), pitch.screenshot()
+        t1, n1, shot1 = (
+            _float(pitch.get_attribute("data-t-right")),
+            img.get_attribute("data-n"),
+            pitch.screenshot(),
+        )
         time.sleep(1.5)
-        t2, n2, shot2 = _float(pitch.get_attribute("data-t-right")), img.get_attribute("data-n"), pitch.screenshot()
+        t2, n2, shot2 = (
+            _float(pitch.get_attribute("data-t-right")),
+            img.get_attribute("data-n"),
+            pitch.screenshot(),
+        )
         assert t2 > t1 + 1.0, (t1, t2)  # the plot scrolls in real time
         assert shot1 != shot2  # and what it draws moves
         assert n2 != n1  # the camera frame changed
@@ -202,7 +212,17 @@ def test_bad_foxglove_port_is_refused_before_any_work(tmp_path: Path) -> None:
     from .livehelp import ENV
 
     r = subprocess.run(
-        [sys.executable, "-m", "recorder.cli", "--port", "sim", "--out", str(tmp_path), "--foxglove", "70000"],
+        [
+            sys.executable,
+            "-m",
+            "recorder.cli",
+            "--port",
+            "sim",
+            "--out",
+            str(tmp_path),
+            "--foxglove",
+            "70000",
+        ],
         env=ENV,
         capture_output=True,
         text=True,

@@ -11,6 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_ccu
 import bench_decoder
 import bench_hostile
+import bench_live
 import bench_memory
 import bench_recorder_cpu
 import bench_report
@@ -26,6 +27,7 @@ if __name__ == "__main__":
         bench_web,
         bench_memory,
         bench_hostile,
+        bench_live,
     ):
         mod.main()
     bench_ccu.per_frame()

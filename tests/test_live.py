@@ -183,8 +183,8 @@ def test_the_live_page_scrolls_shows_frames_and_turns_into_the_trial_page(
         assert int(pitch.get_attribute("data-shown") or 0) > 10
         assert page.locator("#link-telemetry_hz").inner_text() not in ("", "–")
         assert page.locator("#link-lost_frames").inner_text() == "0"
-        if SCREENSHOTS:
-            time.sleep(2.0)
+        if SCREENSHOTS:  # mid-trial: after the bump (at ~4 s), before the end (12 s)
+            _wait(lambda: _float(pitch.get_attribute("data-t-right")) >= 7.0, "7 s of trial")
             page.screenshot(path=str(ROOT / "docs" / "images" / "live.png"), full_page=True)
         page.wait_for_url("**/trial/page/**", timeout=120_000)
         page.wait_for_selector("#plot-pitch svg", timeout=60_000)

@@ -231,3 +231,45 @@ def test_bad_foxglove_port_is_refused_before_any_work(tmp_path: Path) -> None:
     assert r.returncode == 2
     assert r.stderr.strip() == "twip-record: --foxglove PORT must be 1-65535, not 70000"
     assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_a_file_that_shrinks_while_followed_ends_the_stream_with_the_reason(
+    tmp_path: Path,
+) -> None:
+    data = (SAMPLES / "unfinished_speed_bump_20g_lqr.mcap").read_bytes()
+    p = tmp_path / "shrinks.mcap"
+    p.write_bytes(data)
+    client = TestClient(create_app(tmp_path))
+    seen: list[str] = []
+    with client.stream("GET", "/api/live/shrinks.mcap") as r:
+        for line in r.iter_lines():
+            seen.append(line)
+            if line == "event: telemetry":
+                p.write_bytes(data[:1000])  # truncated in place while followed
+    named = [x for x in seen if x.startswith("event: ")]
+    last = [x for x in seen if x.startswith("data: ")][-1]
+    assert named[-1] == "event: finished"
+    assert '"complete":false' in last and "shrank" in last, last
+
+
+def test_a_stream_opened_late_starts_with_the_recent_telemetry_and_every_event(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from web import livefeed
+
+    monkeypatch.setattr(livefeed, "WINDOW_S", 2.0)
+    src = SAMPLES / "20260101-000000_speed_bump_20g_lqr_t01.mcap"
+    feed = livefeed.LiveFeed(src, src.name, livefeed.FrameRing())
+    try:
+        events = dict(feed.step())  # one step: the file is read to its end
+    finally:
+        feed.close()
+    tel = events["telemetry"]
+    span = (tel[-1]["log_time"] - tel[0]["log_time"]) / 1e9
+    assert 1.5 < span <= 2.0
+    assert len(tel) < _file_telemetry(src) / 3
+    kinds = [e["kind"] for e in events["event"]]
+    assert kinds[0] == "start" and kinds[-1] == "end"
+    assert events["finished"]["complete"] is True
+    assert events["meta"]["trial"]["scenario"] == "speed_bump"
+    assert {"telemetry_hz", "lost_frames"} <= set(events["link"])

@@ -31,6 +31,7 @@ from fastapi.responses import HTMLResponse, Response, StreamingResponse
 from recorder import contract
 from recorder.errors import TwipError
 from recorder.mcapscan import scan_file
+from web.cache import one_line
 from web.deps import Cache, trial_file
 from web.livefeed import FrameRing, LiveFeed, jpeg_of
 from web.templating import render
@@ -58,7 +59,12 @@ async def _stream(feed: LiveFeed, done: Any) -> AsyncIterator[str]:
         yield "retry: 2000\n\n"
         last_size, grew, quiet = -1, time.monotonic(), time.monotonic()
         while True:
-            events = await asyncio.to_thread(feed.step)
+            try:
+                events = await asyncio.to_thread(feed.step)
+            except (OSError, TwipError) as e:  # the file shrank, was replaced by junk, ...
+                reason = f"the file cannot be followed any more: {one_line(e)}"
+                yield sse("finished", {"complete": False, "url": feed.url, "reason": reason})
+                return
             if events:
                 yield "".join(sse(name, data) for name, data in events)
                 quiet = time.monotonic()

@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import threading
 from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -37,7 +38,7 @@ WINDOW_S = 30.0  # telemetry a first step sends from a file already recording
 RATE_WINDOW_NS = 2_000_000_000  # rates over the last 2 s of the file
 FRAME_EVERY_NS = 100_000_000  # >= 5 fps for the page: one frame each 0.1 s
 POSE_EVERY_NS = 100_000_000
-STEP_BYTES = 64 << 20  # what one step reads at most (a first step of a long camera file)
+STEP_BYTES = 16 << 20  # what one poll reads at most (a first step of a long file polls more)
 TOPICS = frozenset(
     (
         contract.TELEMETRY.name,
@@ -102,6 +103,18 @@ def _floats(text: str | None) -> Any:
         return None
 
 
+@dataclass
+class _Batch:
+    """What one step found, before it becomes events."""
+
+    tel: list[dict[str, Any]] = field(default_factory=list)
+    pose: list[dict[str, Any]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    frames: list[dict[str, Any]] = field(default_factory=list)
+    link: dict[str, Any] | None = None
+    target: dict[str, Any] | None = None
+
+
 class LiveFeed:
     """The live events of one trial file, step by step (thread-safe: one step at a time)."""
 
@@ -140,10 +153,11 @@ class LiveFeed:
         with self._lock:
             if self.tail.closed:
                 return []
-            msgs = self.tail.poll(STEP_BYTES)
+            acc = _Batch()
+            self._collect(self.tail.poll(STEP_BYTES), acc)
             while self._first and self.tail.behind():  # catching up: read to the end
-                msgs += self.tail.poll(STEP_BYTES)
-            events = self._events(msgs)
+                self._collect(self.tail.poll(STEP_BYTES), acc)  # (frames are not kept)
+            events = self._events(acc)
             self._first = False
             if self.tail.finished:
                 self.finished = True
@@ -151,51 +165,47 @@ class LiveFeed:
             return events
 
     # ------------------------------------------------------------------ building events
-    def _events(self, msgs: list[TailMessage]) -> list[Event]:
-        out: list[Event] = []
-        if meta := self._meta():
-            out.append(("meta", meta))
-        tel: list[dict[str, Any]] = []
-        pose: list[dict[str, Any]] = []
-        events: list[dict[str, Any]] = []
-        frames: list[dict[str, Any]] = []
-        link: dict[str, Any] | None = None
-        target: dict[str, Any] | None = None
+    def _collect(self, msgs: list[TailMessage], acc: _Batch) -> None:
         for m in msgs:
             topic = m.topic
             if topic == contract.CAMERA_IMAGE_TOPIC:
                 if f := self._frame(m):
-                    frames.append(f)
+                    acc.frames.append(f)
+                    if self._first:
+                        del acc.frames[:-1]  # a file already recording: its newest frame
                 continue
             v = _json(m)
             if v is None:
                 continue
             if topic == contract.TELEMETRY.name:
-                tel.append({"log_time": m.log_time, **v})
+                acc.tel.append({"log_time": m.log_time, **v})
                 self._tel_times.append(m.log_time)
             elif topic == contract.LINK_STATS.name:
-                link = {"log_time": m.log_time, **v}
+                acc.link = {"log_time": m.log_time, **v}
             elif topic == contract.POSE.name:
                 if m.log_time - self._last_pose_ns >= POSE_EVERY_NS:
                     self._last_pose_ns = m.log_time
-                    pose.append({"log_time": m.log_time, **{k: v.get(k) for k in POSE_KEYS}})
+                    acc.pose.append({"log_time": m.log_time, **{k: v.get(k) for k in POSE_KEYS}})
             elif topic == contract.NAV_TARGET.name:
-                target = {"log_time": m.log_time, **v}
+                acc.target = {"log_time": m.log_time, **v}
             elif topic == contract.TRIAL_EVENT.name:
-                events.append({"log_time": m.log_time, **{k: v.get(k) for k in EVENT_KEYS}})
-        if self._first and tel:  # a file already recording: its recent telemetry only
-            newest = tel[-1]["log_time"]
-            tel = [s for s in tel if s["log_time"] >= newest - WINDOW_S * 1e9]
-        if self._first:
-            frames = frames[-1:]
-        self.samples += len(tel)
-        out += [("telemetry", tel)] if tel else []
-        out += [("pose", pose)] if pose else []
-        out += [("target", target)] if target else []
-        out += [("event", events)] if events else []
-        out += [("frame", f) for f in frames]
-        if link is not None:
-            out.append(("link", {**link, **self._rates(link["log_time"])}))
+                acc.events.append({"log_time": m.log_time, **{k: v.get(k) for k in EVENT_KEYS}})
+        if self._first and acc.tel:  # a file already recording: its recent telemetry only
+            newest = acc.tel[-1]["log_time"]
+            acc.tel = [s for s in acc.tel if s["log_time"] >= newest - WINDOW_S * 1e9]
+
+    def _events(self, acc: _Batch) -> list[Event]:
+        out: list[Event] = []
+        if meta := self._meta():
+            out.append(("meta", meta))
+        self.samples += len(acc.tel)
+        out += [("telemetry", acc.tel)] if acc.tel else []
+        out += [("pose", acc.pose)] if acc.pose else []
+        out += [("target", acc.target)] if acc.target else []
+        out += [("event", acc.events)] if acc.events else []
+        out += [("frame", f) for f in acc.frames]
+        if acc.link is not None:
+            out.append(("link", {**acc.link, **self._rates(acc.link["log_time"])}))
         if len(self.tail.warnings) > self._warned:
             out.append(("warning", self.tail.warnings[self._warned :]))
             self._warned = len(self.tail.warnings)

@@ -273,3 +273,19 @@ def test_a_stream_opened_late_starts_with_the_recent_telemetry_and_every_event(
     assert events["finished"]["complete"] is True
     assert events["meta"]["trial"]["scenario"] == "speed_bump"
     assert {"telemetry_hz", "lost_frames"} <= set(events["link"])
+
+
+def test_live_streams_are_capped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    shutil.copy(SAMPLES / "unfinished_speed_bump_20g_lqr.mcap", tmp_path / "a.mcap")
+    monkeypatch.setattr(live, "MAX_STREAMS", 1)
+    monkeypatch.setattr(live, "IDLE_END_S", 4.0)
+    client = TestClient(create_app(tmp_path))
+    with client.stream("GET", "/api/live/a.mcap") as r:
+        assert r.status_code == 200
+        lines = r.iter_lines()  # (kept: a dropped iterator closes the stream)
+        next(lines)
+        second = client.get("/api/live/a.mcap")
+        assert second.status_code == 503 and "live streams" in second.json()["detail"]
+        assert "event: finished" in list(lines)
+    with client.stream("GET", "/api/live/a.mcap") as r:  # the first one's end freed its place
+        assert r.status_code == 200

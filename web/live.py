@@ -40,6 +40,7 @@ router = APIRouter()
 POLL_S = 0.1  # how often a stream looks at its file
 KEEPALIVE_S = 5.0  # a comment this often: a closed connection is noticed, proxies keep it
 IDLE_END_S = 30.0
+MAX_STREAMS = 64  # open live streams per server (each holds a file open and polls it)
 
 
 def _rings(request: Request) -> dict[Path, FrameRing]:
@@ -135,11 +136,15 @@ def api_live(request: Request, rel: str, cache: Cache) -> StreamingResponse:
     `link`, `frame`, `pose`, `target`, `event`, `warning`, and last `finished`."""
     p = trial_file(cache, rel)
     rings = _rings(request)
+    if sum(r.users for r in rings.values()) >= MAX_STREAMS:
+        raise HTTPException(503, f"{MAX_STREAMS} live streams are open already; try again later")
     ring = rings.setdefault(p, FrameRing())
     try:
         feed = LiveFeed(p, rel, ring)
     except (OSError, TwipError) as e:
-        raise HTTPException(404, f"{rel}: cannot be followed: {e}") from e
+        if not ring.users:
+            del rings[p]
+        raise HTTPException(404, f"{rel}: cannot be followed: {one_line(e)}") from e
     ring.users += 1
 
     def done() -> None:

@@ -154,9 +154,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         nargs="?",
         const=8765,
         metavar="PORT",
-        help="serve the trial live to Foxglove or Lichtblick over foxglove.websocket.v1 on "
-        "ws://127.0.0.1:PORT (8765 when PORT is left out; same topics and schemas as the "
-        "file; a slow client misses messages, the trial file never does)",
+        help="serve the trial live to Foxglove or Lichtblick on ws://127.0.0.1:PORT (8765 "
+        "when PORT is left out) over Foxglove's WebSocket protocol, foxglove.websocket.v1 "
+        "under its new name foxglove.sdk.v1 (docs/viewers.md); same topics and schemas as "
+        "the file; a slow client misses messages, the trial file never does",
     )
     ap.add_argument("--quiet", action="store_true", help="no live status line")
     return ap.parse_args(argv)

@@ -11,6 +11,9 @@ process, which sees each sample when its chunk reaches the disk; its lag is
 what the writer's chunking costs (a chunk closed at least every 0.5 s), and
 the difference is what the server's polling and the HTTP stream add. Also
 printed: the longest gap between two chunks the baseline saw.
+
+Then `twip-record --foxglove PORT` (same trial, no dashboard): a client of the
+protocol subscribed to /robot/telemetry, its messages per second and lag.
 """
 
 from __future__ import annotations
@@ -78,6 +81,48 @@ def _tail_lags(path: Path, out: dict[str, Any]) -> None:
     out["lags"], out["max_gap_s"] = lags, max(gaps, default=0.0)
 
 
+def _foxglove(tmp: str) -> tuple[int, float, float, float]:
+    """(messages, per second, median lag s, 95th lag s) of a Foxglove client."""
+    from websockets.sync.client import connect
+
+    port = _port()
+    cmd = [sys.executable, "-m", "recorder.cli", "--port", "sim", "--scenario", "speed_bump"]
+    cmd += ["--out", tmp, "--quiet", "--seed", "1", "--foxglove", str(port)]
+    rec = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+            break
+        except OSError:
+            if time.monotonic() > deadline or rec.poll() is not None:
+                raise SystemExit("bench_live: the Foxglove server never answered") from None
+            time.sleep(0.05)
+    lags: list[float] = []
+    arrivals: list[int] = []
+    with ws:
+        subscribed = False
+        while True:
+            try:
+                m = ws.recv(timeout=30)
+            except Exception:  # closed at the end of the trial
+                break
+            now = time.time_ns()
+            if isinstance(m, str):
+                d = json.loads(m)
+                for c in d.get("channels", []):
+                    if c["topic"] == contract.TELEMETRY.name and not subscribed:
+                        sub = [{"id": 1, "channelId": c["id"]}]
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": sub}))
+                        subscribed = True
+            elif m[0] == 1:
+                lags.append((now - int.from_bytes(m[5:13], "little")) / 1e9)
+                arrivals.append(now)
+    rec.wait(timeout=60)
+    rate = len(lags) / ((arrivals[-1] - arrivals[0]) / 1e9)
+    return len(lags), rate, statistics.median(lags), _p95(lags)
+
+
 def _p95(xs: list[float]) -> float:
     return sorted(xs)[int(0.95 * (len(xs) - 1))]
 
@@ -134,7 +179,16 @@ def main() -> dict[str, float]:
         f"median {b_med:.3f} s, 95th {b_p95:.3f} s, longest gap between chunks "
         f"{tail_out['max_gap_s']:.3f} s"
     )
+    with tempfile.TemporaryDirectory() as tmp:
+        n, f_rate, f_med, f_p95 = _foxglove(tmp)
+    ok = "[ok]" if f_rate >= 10 else "[MISSED]"
+    print(
+        f"Foxglove live: {n} telemetry messages at {f_rate:.1f} messages/s (target >= 10) {ok}; "
+        f"lag log_time -> arrival median {f_med:.3f} s, 95th {f_p95:.3f} s"
+    )
     return {
+        "foxglove_messages_per_s": f_rate,
+        "foxglove_lag_median_s": f_med,
         "live_samples_per_s": rate,
         "live_lag_median_s": med,
         "live_lag_p95_s": p95,

@@ -183,6 +183,16 @@ def test_the_live_page_scrolls_shows_frames_and_turns_into_the_trial_page(
         assert int(pitch.get_attribute("data-shown") or 0) > 10
         assert page.locator("#link-telemetry_hz").inner_text() not in ("", "–")
         assert page.locator("#link-lost_frames").inner_text() == "0"
+        # a page opened late catches up: it shows the present, not the file's beginning
+        late = browser.new_page(viewport={"width": 1400, "height": 1000})
+        late.goto(f"{url}/live/page/{p.name}?token={TOKEN}")  # (a context of its own)
+        late_pitch, late_img = late.locator("#live-pitch"), late.locator("#live-frame")
+        _wait(lambda: int(late_pitch.get_attribute("data-samples") or 0) > 10, "late samples")
+        _wait(lambda: int(late_img.get_attribute("data-n") or -1) >= 0, "a late frame")
+        t_late = _float(late_pitch.get_attribute("data-t-right"))
+        t_first = _float(pitch.get_attribute("data-t-right"))
+        assert abs(t_late - t_first) < 2.0, (t_late, t_first)
+        late.close()
         if SCREENSHOTS:  # mid-trial: after the bump (at ~4 s), before the end (12 s)
             _wait(lambda: _float(pitch.get_attribute("data-t-right")) >= 7.0, "7 s of trial")
             page.screenshot(path=str(ROOT / "docs" / "images" / "live.png"), full_page=True)

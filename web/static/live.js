@@ -10,7 +10,7 @@
   const KEEP_S = 40;
   const tel = []; // {t (s, host clock, ms resolution), pitch, left, right}
   const frames = []; // queued frame events, shown when the display clock reaches them
-  const arrivals = []; // [arrival ms, staleness ms] of recent batches
+  const arrivals = []; // [arrival ms, wait ms] of recent batches
   let t0 = null; // log_time (ms) of the first sample: the plots' zero
   let delayMs = 800; // the display runs this far behind the wall clock (adapted)
   let path = [], plan = null, arena = null, target = null, ended = false;
@@ -19,11 +19,16 @@
 
   function ms(ns) { return ns / 1e6; }
 
-  function noteArrival(oldestNs, newestNs) {
+  let prevNewest = null; // log_time (ms) of the newest sample before this batch
+  function noteArrival(newestNs) {
+    // The display must not pass the newest sample it has before the next batch comes: it runs
+    // behind by the longest wait seen lately between a batch's newest sample and the next batch
+    // (about the writer's chunk interval). A first batch (a file caught up) says nothing of it.
     const now = Date.now();
-    arrivals.push([now, now - ms(oldestNs)]);
+    const wait = prevNewest === null ? now - ms(newestNs) + 600 : now - prevNewest;
+    prevNewest = ms(newestNs);
+    arrivals.push([now, wait]);
     while (arrivals.length && arrivals[0][0] < now - 5000) arrivals.shift();
-    // behind by the worst staleness seen lately: the newest data is reached just as more comes
     delayMs = Math.max(...arrivals.map((a) => a[1])) + 100;
     document.getElementById("link-delay").textContent = ((now - ms(newestNs)) / 1000).toFixed(2);
   }
@@ -49,7 +54,7 @@
       if (t0 === null) t0 = ms(s.log_time);
       tel.push({ t: ms(s.log_time), pitch: s.pitch_deg, left: s.pwm_left, right: s.pwm_right });
     }
-    noteArrival(batch[0].log_time, batch[batch.length - 1].log_time);
+    noteArrival(batch[batch.length - 1].log_time);
     const cut = ms(batch[batch.length - 1].log_time) - KEEP_S * 1000;
     while (tel.length && tel[0].t < cut) tel.shift();
     const c = document.getElementById("live-pitch");

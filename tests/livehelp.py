@@ -36,8 +36,9 @@ def start_web(folder: Path, token: str | None = None) -> tuple[subprocess.Popen[
     while time.monotonic() < deadline:
         assert proc.poll() is None, "twip-web exited at start"
         try:
-            urllib.request.urlopen(urllib.request.Request(url + "/api/trials", headers=headers), timeout=60)
-            return proc, url
+            req = urllib.request.Request(url + "/api/trials", headers=headers)
+            with urllib.request.urlopen(req, timeout=60):
+                return proc, url
         except OSError:
             time.sleep(0.2)
     proc.kill()
@@ -48,9 +49,7 @@ def start_recording(out: Path, *extra: str) -> subprocess.Popen[str]:
     """`twip-record --port sim --scenario speed_bump --camera sim` into `out`."""
     cmd = [sys.executable, "-m", "recorder.cli", "--port", "sim", "--scenario", "speed_bump"]
     cmd += ["--camera", "sim", "--out", str(out), "--quiet", "--seed", "3", *extra]
-    return subprocess.Popen(
-        cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+    return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def wait_for_new_file(out: Path, proc: subprocess.Popen[str], timeout_s: float = 120) -> Path:

@@ -13,6 +13,7 @@ import bench_ccu
 import bench_decoder
 import bench_hostile
 import bench_load
+import bench_live
 import bench_memory
 import bench_recorder_cpu
 import bench_report
@@ -30,6 +31,7 @@ if __name__ == "__main__":
         bench_memory,
         bench_hostile,
         bench_camera,
+        bench_live,
     ):
         mod.main()
     bench_ccu.per_frame()

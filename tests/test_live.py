@@ -137,7 +137,9 @@ def test_a_file_that_stops_growing_without_a_footer_ends_the_stream(
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)")
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
 def test_the_live_page_scrolls_shows_frames_and_turns_into_the_trial_page(
     served: tuple[str, Path],
 ) -> None:
@@ -157,24 +159,42 @@ def test_the_live_page_scrolls_shows_frames_and_turns_into_the_trial_page(
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
         page.on("console", lambda m: console.append(m.text))
-        page.goto(f"{url}/?token={TOKEN}")  # the cookie the EventSource carries
-        page.goto(f"{url}/live/page/{p.name}")
+        # ?token=: the server sets the cookie that the page's EventSource then carries
+        page.goto(f"{url}/live/page/{p.name}?token={TOKEN}")
         page.wait_for_load_state("load")
         pitch = page.locator("#live-pitch")
         img = page.locator("#live-frame")
         _wait(lambda: int(pitch.get_attribute("data-samples") or 0) > 10, "telemetry samples")
         _wait(lambda: int(img.get_attribute("data-n") or -1) >= 0, "a camera frame")
-        t1, n1, shot1 = _float(pitch.get_attribute("data-t-right")), img.get_attribute("data-n"), pitch.screenshot()
+        t1, n1, shot1 = (
+            _float(pitch.get_attribute("data-t-right")),
+            img.get_attribute("data-n"),
+            pitch.screenshot(),
+        )
         time.sleep(1.5)
-        t2, n2, shot2 = _float(pitch.get_attribute("data-t-right")), img.get_attribute("data-n"), pitch.screenshot()
+        t2, n2, shot2 = (
+            _float(pitch.get_attribute("data-t-right")),
+            img.get_attribute("data-n"),
+            pitch.screenshot(),
+        )
         assert t2 > t1 + 1.0, (t1, t2)  # the plot scrolls in real time
         assert shot1 != shot2  # and what it draws moves
         assert n2 != n1  # the camera frame changed
         assert int(pitch.get_attribute("data-shown") or 0) > 10
         assert page.locator("#link-telemetry_hz").inner_text() not in ("", "–")
         assert page.locator("#link-lost_frames").inner_text() == "0"
-        if SCREENSHOTS:
-            time.sleep(2.0)
+        # a page opened late catches up: it shows the present, not the file's beginning
+        late = browser.new_page(viewport={"width": 1400, "height": 1000})
+        late.goto(f"{url}/live/page/{p.name}?token={TOKEN}")  # (a context of its own)
+        late_pitch, late_img = late.locator("#live-pitch"), late.locator("#live-frame")
+        _wait(lambda: int(late_pitch.get_attribute("data-samples") or 0) > 10, "late samples")
+        _wait(lambda: int(late_img.get_attribute("data-n") or -1) >= 0, "a late frame")
+        t_late = _float(late_pitch.get_attribute("data-t-right"))
+        t_first = _float(pitch.get_attribute("data-t-right"))
+        assert abs(t_late - t_first) < 2.0, (t_late, t_first)
+        late.close()
+        if SCREENSHOTS:  # mid-trial: after the bump (at ~4 s), before the end (12 s)
+            _wait(lambda: _float(pitch.get_attribute("data-t-right")) >= 7.0, "7 s of trial")
             page.screenshot(path=str(ROOT / "docs" / "images" / "live.png"), full_page=True)
         page.wait_for_url("**/trial/page/**", timeout=120_000)
         page.wait_for_selector("#plot-pitch svg", timeout=60_000)
@@ -202,7 +222,17 @@ def test_bad_foxglove_port_is_refused_before_any_work(tmp_path: Path) -> None:
     from .livehelp import ENV
 
     r = subprocess.run(
-        [sys.executable, "-m", "recorder.cli", "--port", "sim", "--out", str(tmp_path), "--foxglove", "70000"],
+        [
+            sys.executable,
+            "-m",
+            "recorder.cli",
+            "--port",
+            "sim",
+            "--out",
+            str(tmp_path),
+            "--foxglove",
+            "70000",
+        ],
         env=ENV,
         capture_output=True,
         text=True,
@@ -211,3 +241,61 @@ def test_bad_foxglove_port_is_refused_before_any_work(tmp_path: Path) -> None:
     assert r.returncode == 2
     assert r.stderr.strip() == "twip-record: --foxglove PORT must be 1-65535, not 70000"
     assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_a_file_that_shrinks_while_followed_ends_the_stream_with_the_reason(
+    tmp_path: Path,
+) -> None:
+    data = (SAMPLES / "unfinished_speed_bump_20g_lqr.mcap").read_bytes()
+    p = tmp_path / "shrinks.mcap"
+    p.write_bytes(data)
+    client = TestClient(create_app(tmp_path))
+    seen: list[str] = []
+    with client.stream("GET", "/api/live/shrinks.mcap") as r:
+        for line in r.iter_lines():
+            seen.append(line)
+            if line == "event: telemetry":
+                p.write_bytes(data[:1000])  # truncated in place while followed
+    named = [x for x in seen if x.startswith("event: ")]
+    last = [x for x in seen if x.startswith("data: ")][-1]
+    assert named[-1] == "event: finished"
+    assert '"complete":false' in last and "shrank" in last, last
+
+
+def test_a_stream_opened_late_starts_with_the_recent_telemetry_and_every_event(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from web import livefeed
+
+    monkeypatch.setattr(livefeed, "WINDOW_S", 2.0)
+    src = SAMPLES / "20260101-000000_speed_bump_20g_lqr_t01.mcap"
+    feed = livefeed.LiveFeed(src, src.name, livefeed.FrameRing())
+    try:
+        events = dict(feed.step())  # one step: the file is read to its end
+    finally:
+        feed.close()
+    tel = events["telemetry"]
+    span = (tel[-1]["log_time"] - tel[0]["log_time"]) / 1e9
+    assert 1.5 < span <= 2.0
+    assert len(tel) < _file_telemetry(src) / 3
+    kinds = [e["kind"] for e in events["event"]]
+    assert kinds[0] == "start" and kinds[-1] == "end"
+    assert events["finished"]["complete"] is True
+    assert events["meta"]["trial"]["scenario"] == "speed_bump"
+    assert {"telemetry_hz", "lost_frames"} <= set(events["link"])
+
+
+def test_live_streams_are_capped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    shutil.copy(SAMPLES / "unfinished_speed_bump_20g_lqr.mcap", tmp_path / "a.mcap")
+    monkeypatch.setattr(live, "MAX_STREAMS", 1)
+    monkeypatch.setattr(live, "IDLE_END_S", 4.0)
+    client = TestClient(create_app(tmp_path))
+    with client.stream("GET", "/api/live/a.mcap") as r:
+        assert r.status_code == 200
+        lines = r.iter_lines()  # (kept: a dropped iterator closes the stream)
+        next(lines)
+        second = client.get("/api/live/a.mcap")
+        assert second.status_code == 503 and "live streams" in second.json()["detail"]
+        assert "event: finished" in list(lines)
+    with client.stream("GET", "/api/live/a.mcap") as r:  # the first one's end freed its place
+        assert r.status_code == 200

@@ -141,8 +141,6 @@ def run(
     return build_report(entries, errors, params, planned or None)
 
 
-
-
 # metric parameters that must be > 0 (the others >= 0); every one finite
 _POSITIVE = {"onset_window_s", "onset_threshold_deg", "window_s", "steady_s", "band_deg"}
 _POSITIVE |= {"hold_s", "tip_deg", "pwm_min_counts"}

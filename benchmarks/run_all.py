@@ -12,8 +12,8 @@ import bench_camera
 import bench_ccu
 import bench_decoder
 import bench_hostile
-import bench_load
 import bench_live
+import bench_load
 import bench_memory
 import bench_recorder_cpu
 import bench_report

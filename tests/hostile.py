@@ -220,9 +220,9 @@ _MEASURED = (
     "try:\n"
     "    rc = main(sys.argv[2:])\n"
     "finally:\n"
-    "    peak = max(resource.getrusage(w).ru_maxrss\n"
-    "               for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))\n"
-    "    open(sys.argv[1], 'w').write(str(peak))\n"
+    "    self, kids = (resource.getrusage(w).ru_maxrss\n"
+    "                  for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))\n"
+    "    open(sys.argv[1], 'w').write(f'{max(self, kids)} {self} {kids}')\n"
     "sys.exit(rc)\n"
 )
 
@@ -239,4 +239,4 @@ def report_measured(
         env=env,
         cwd=Path(__file__).resolve().parents[1],
     )
-    return r, int(rss_file.read_text()) / 1024
+    return r, int(rss_file.read_text().split()[0]) / 1024

@@ -71,7 +71,9 @@ def test_report_keeps_every_good_trial_and_names_every_bad_file(
             # a damaged copy of a good trial (same trial_id) is counted once: the kept
             # row names it
             assert name in mentioned, f"{name} ({made[name]}) neither reported nor named"
-    assert rss_mb < 500, f"max RSS {rss_mb:.0f} MB"
+    listing = sorted(f"{p.name}:{p.stat().st_size}" for p in d.iterdir() if p.is_file())
+    peaks = (d.parent / "rss.txt").read_text()  # KB: the peak, the report's own, its workers'
+    assert rss_mb < 500, f"max RSS {rss_mb:.0f} MB (KB: {peaks}); folder: {listing}"
     assert elapsed < 120, f"{elapsed:.0f} s"
 
 

@@ -233,7 +233,10 @@ class _LiveTrial:
             rec.writer.metadata(contract.META_TRIAL, meta.to_record())
             for name, m in {**self.source.metadata(), **self.opts.extra_metadata}.items():
                 rec.writer.metadata(name, m)
-            text = f"recording {self.opts.port} at {self.opts.baud} bit/s"
+            # a simulated robot knows its UART's speed (a sketch under simavr sets its own)
+            baud = getattr(self.source, "link_baud", self.opts.baud)
+            speed = f"{baud} bit/s" if baud is not None else "a baud the firmware did not set"
+            text = f"recording {self.opts.port} at {speed}"
             rec.trial_event("start", text, time.time_ns())
             for w in label_warnings(self.opts, self.ctx.mission):
                 print(f"twip-record: warning: {w}", file=self.ctx.log, flush=True)

@@ -32,7 +32,13 @@ examples:
 
 def _trial_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", default="flat", choices=sorted(SCENARIOS))
-    ap.add_argument("--controller", default="lqr", choices=CONTROLLERS)
+    ap.add_argument(
+        "--controller",
+        default="lqr",
+        choices=CONTROLLERS,
+        help="(lqr) the model's controller; with --firmware, the label of the sketch's own "
+        "(USER CODE; the shipped sketch's is lqr)",
+    )
     ap.add_argument("--payload-g", type=float, default=0.0)
     ap.add_argument("--payload-side", choices=("left", "right"), default="right")
     ap.add_argument("--seed", type=int, default=0)
@@ -142,7 +148,7 @@ def validate(a: argparse.Namespace) -> None:
         _port("--tcp", a.tcp)
         _port("--camera-port", a.camera_port)
         if a.firmware is not None:
-            firmware_conflicts(a.controller, a.baud, a.telemetry_hz, a.t0_ms, a.clock_drift_ppm)
+            firmware_conflicts(a.baud, a.telemetry_hz, a.t0_ms, a.clock_drift_ppm)
             from sim.fil import check_firmware
 
             check_firmware(a.firmware)
@@ -173,11 +179,13 @@ def validate(a: argparse.Namespace) -> None:
 
 
 def firmware_conflicts(
-    controller: str, baud: int, telemetry_hz: float, t0_ms: int = 0, drift_ppm: float = 0.0
+    baud: int, telemetry_hz: float, t0_ms: int = 0, drift_ppm: float = 0.0
 ) -> None:
-    """With --firmware the sketch is the controller, sets its baud and clock: refuse the rest."""
+    """With --firmware the sketch sets its baud, telemetry rate and clock: refuse those.
+
+    --controller stays: it is the label of the sketch's own controller (USER CODE).
+    """
     for opt, given, default in (
-        ("--controller", controller, "lqr"),
         ("--baud", baud, 9600),
         ("--telemetry-hz", telemetry_hz, 25.0),
         ("--t0-ms", t0_ms, 0),
@@ -186,7 +194,7 @@ def firmware_conflicts(
         if given != default:
             raise ConfigError(
                 f"{opt} does not apply with --firmware: the sketch sets its own "
-                "(controller, baud, telemetry rate, clock)"
+                "(baud, telemetry rate, clock)"
             )
 
 
@@ -211,13 +219,15 @@ def serve(a: argparse.Namespace) -> int:
         script=not a.no_script,
     )
     make_robot: Callable[[TrialSetup], SimRobot] = SimRobot
+    baud: int | None = a.baud
     if a.firmware is not None:
         from sim.fil import check_firmware
         from sim.fil_kernel import warm_up
         from sim.fil_robot import make_robot as fil_factory
 
         warm_up()
-        make_robot = fil_factory(check_firmware(a.firmware))
+        factory = fil_factory(check_firmware(a.firmware))
+        make_robot, baud = factory, factory.baud
     robot = make_robot(setup)
     try:
         endpoint: PtyEndpoint | TcpEndpoint = (
@@ -265,13 +275,16 @@ def serve(a: argparse.Namespace) -> int:
     if mjpeg is not None:
         print(f"twip-sim: camera on {mjpeg.url}", flush=True)
     who = f"firmware {a.firmware.name} under simavr" if a.firmware else a.controller
+    speed = f"{baud} bit/s" if baud is not None else "baud not known (UART0 not enabled)"
     print(
         f"twip-sim: {a.scenario}, {who}, {a.payload_g:g} g, seed {a.seed}, "
-        f"{a.baud} bit/s (kernel ready in {compile_s:.1f} s); balancing idle until a "
+        f"{speed} (kernel ready in {compile_s:.1f} s); balancing idle until a "
         "recorder opens the link; Ctrl-C to stop",
         file=sys.stderr,
         flush=True,
     )
+    print(f"twip-sim: record it with: {record_command(a, endpoint.port, baud)}", file=sys.stderr)
+    begin = time.monotonic()
     try:
         sim.run(a.duration)
     finally:
@@ -281,13 +294,28 @@ def serve(a: argparse.Namespace) -> int:
             mjpeg.close()
         if log:
             log.close()
+    last_s = sim.robot.t_s if sim.armed else sim.last_recording_s
+    last = f" (the last {last_s:.1f} s of robot time)" if last_s is not None else ""
     print(
-        f"twip-sim: stopped at t = {sim.robot.t_s:.1f} s after {sim.reboots} reboots, "
-        f"{sim.recordings} recordings; "
+        f"twip-sim: stopped after {time.monotonic() - begin:.1f} s served, {sim.recordings} "
+        f"recordings{last}, {sim.reboots} reboots; "
         f"commands received: {''.join(sim.commands) or '-'}",
         file=sys.stderr,
     )
     return 0
+
+
+def record_command(a: argparse.Namespace, port: str, baud: int | None) -> str:
+    """The twip-record command line whose labels match this robot's scenario and payload."""
+    argv = ["twip-record", "--port", port, "--scenario", a.scenario, "--payload-g"]
+    argv.append(f"{a.payload_g:g}")
+    if a.payload_side != "right":
+        argv += ["--payload-side", a.payload_side]
+    if a.controller != "lqr":
+        argv += ["--controller", a.controller]
+    if baud is not None and baud != 9600:
+        argv += ["--baud", str(baud)]
+    return " ".join(argv)
 
 
 def matrix(a: argparse.Namespace) -> int:

@@ -24,16 +24,37 @@ from recorder.errors import ConfigError, LinkError
 
 F_CPU_HZ = 16_000_000
 REQ = struct.Struct("<I3f3f2iH")  # cycles, acc g xyz, gyro deg/s xyz, enc q L R, n_rx
-REP = struct.Struct("<Q2h5BBBBIH")  # cycle, duty L R, tccr0a ocr0a ocr0b portd portb,
-#                                     mpu awake, mpu config, cpu state, twi reads, n_tx
+REP = struct.Struct("<Q2h5BBBBIHBBH")  # cycle, duty L R, tccr0a ocr0a ocr0b portd portb,
+#                                     mpu awake, mpu config, cpu state, twi reads,
+#                                     ubrr0, ucsr0a, ucsr0b, n_tx
 CPU_CRASHED = 7  # simavr's cpu_Crashed
+U2X0 = 1 << 1  # UCSR0A: double speed, divisor 8
+TXEN0 = 1 << 3  # UCSR0B: transmitter on
+STANDARD_BAUDS = (
+    300,
+    1200,
+    2400,
+    4800,
+    9600,
+    14400,
+    19200,
+    28800,
+    38400,
+    57600,
+    115200,
+    230400,
+    250000,
+    500000,
+    1000000,
+)
 ROOT = Path(__file__).resolve().parents[1]
+FIRMWARE_DIR = ROOT / "firmware"
 
 
 def harness_path() -> Path:
     """The harness binary: $TWIP_FIL_HARNESS, else `make -C firmware fil`'s output."""
     env = os.environ.get("TWIP_FIL_HARNESS")
-    return Path(env) if env else ROOT / "firmware" / "build" / "twip_fil"
+    return Path(env) if env else FIRMWARE_DIR / "build" / "twip_fil"
 
 
 @dataclass(frozen=True)
@@ -59,9 +80,12 @@ def check_firmware(elf: Path, opt: str = "--firmware") -> FirmwareInfo:
         )
     h = harness_path()
     if not os.access(h, os.X_OK):
-        raise ConfigError(
-            f"{opt}: the harness {h} is not built (make -C firmware fil; needs libsimavr-dev)"
+        how = (
+            f"TWIP_FIL_HARNESS names it; build it with make -C {FIRMWARE_DIR} fil"
+            if os.environ.get("TWIP_FIL_HARNESS")
+            else f"make -C {FIRMWARE_DIR} fil; needs libsimavr-dev"
         )
+        raise ConfigError(f"{opt}: the harness {h} is not built ({how})")
     return FirmwareInfo(elf, hashlib.sha256(data).hexdigest())
 
 
@@ -74,6 +98,16 @@ class StepResult:
     mpu_awake: bool
     mpu_config: int
     twi_reads: int
+    baud: int | None = None  # UART0's, from UBRR0 and U2X0; None until the sketch enables TX
+
+
+def register_baud(ubrr0: int, ucsr0a: int, ucsr0b: int) -> int | None:
+    """The baud UART0's registers give at 16 MHz, as the standard rate it rounds (<3 %)."""
+    if not ucsr0b & TXEN0:
+        return None
+    actual = F_CPU_HZ / ((8 if ucsr0a & U2X0 else 16) * (ubrr0 + 1))
+    near = min(STANDARD_BAUDS, key=lambda b: abs(b - actual))
+    return near if abs(near - actual) / near < 0.03 else round(actual)
 
 
 class FirmwareHarness:
@@ -120,14 +154,16 @@ class FirmwareHarness:
             os.write(self._w, REQ.pack(cycles, *acc_g, *gyro_dps, *enc_q, len(rx)) + rx)
         except (BrokenPipeError, OSError) as e:
             raise LinkError(f"firmware harness stopped: {self.stderr_tail()}") from e
-        (cycle, dl, dr, _t, _a, _b, _d, _p, awake, cfg, state, reads, n_tx) = REP.unpack(
-            self._read(REP.size)
+        (cycle, dl, dr, _t, _a, _b, _d, _p, awake, cfg, state, reads, ubrr, ua, ub, n_tx) = (
+            REP.unpack(self._read(REP.size))
         )
         tx = self._read(n_tx) if n_tx else b""
         if state == CPU_CRASHED:
             raise LinkError(f"the firmware crashed under simavr at cycle {cycle}")
         self.cycle = cycle
-        return StepResult(cycle, dl / 256, dr / 256, tx, bool(awake), cfg, reads)
+        return StepResult(
+            cycle, dl / 256, dr / 256, tx, bool(awake), cfg, reads, register_baud(ubrr, ua, ub)
+        )
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -142,3 +178,17 @@ class FirmwareHarness:
             if f is not None:
                 f.close()
         self._err.close()
+
+
+def probe_baud(fw: FirmwareInfo, max_ms: int = 200) -> int | None:
+    """The baud the sketch sets, read off UART0's registers: a separate harness runs it
+    from reset (robot upright and still) until its transmitter is on, at most `max_ms`."""
+    h = FirmwareHarness(fw)
+    try:
+        for _ in range(max_ms):
+            r = h.step(F_CPU_HZ // 1000, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0, 0))
+            if r.baud is not None:
+                return r.baud
+        return None
+    finally:
+        h.close()

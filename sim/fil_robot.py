@@ -14,14 +14,15 @@ arm are part of the world too: G / O / U / D move the payload as in the model.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from sim import kernel as K
-from sim.fil import F_CPU_HZ, FirmwareHarness, FirmwareInfo
+from sim.fil import F_CPU_HZ, FirmwareHarness, FirmwareInfo, probe_baud
 from sim.fil_kernel import imu, step
 from sim.params import G, RobotParams
 from sim.robot import BLOCK_STEPS, Emitted, SimRobot, TrialSetup
@@ -41,9 +42,14 @@ class FilStats:
 
 class FilRobot(SimRobot):
     def __init__(
-        self, setup: TrialSetup, fw: FirmwareInfo, params: RobotParams | None = None
+        self,
+        setup: TrialSetup,
+        fw: FirmwareInfo,
+        params: RobotParams | None = None,
+        baud: int | None = None,
     ) -> None:
         self.fw = fw
+        self.uart_baud = baud  # what the sketch set (`probe_baud`), None if not known
         self._rx = bytearray()
         self._line = bytearray()
         self.stats = FilStats()
@@ -62,8 +68,28 @@ class FilRobot(SimRobot):
     def _event(self, code: str, text: str = "", t_s: float | None = None) -> None:
         return
 
+    def _configure_controller(self, p: np.ndarray) -> None:
+        """The sketch's USER CODE is the controller: `setup.controller` is only its label."""
+        self.lqr_k = None
+        self.pid = None
+
     def metadata(self) -> dict[str, str]:
+        """The model's record, saying what the firmware run is, not the Python model's defaults.
+
+        The setup's `baud` is the one the sketch set in UBRR0 (absent if it was not
+        known), `controller` the label the user gave the sketch's controller; the
+        telemetry rate is the sketch's own (the report measures it), so absent.
+        """
         md = super().metadata()
+        model = json.loads(md["model"])
+        setup = model["setup"]
+        setup.pop("telemetry_hz", None)
+        setup.pop("baud", None)
+        if self.uart_baud is not None:
+            setup["baud"] = self.uart_baud
+        setup["controller_is"] = "the label of the sketch's USER CODE controller"
+        setup["telemetry"] = "the sketch's own rate (not declared; the report measures it)"
+        md["model"] = json.dumps(model, sort_keys=True)
         md["firmware"] = self.fw.name
         md["firmware_sha256"] = self.fw.sha256
         md["firmware_harness"] = "simavr atmega328p 16 MHz, lockstep 1 ms"
@@ -157,10 +183,22 @@ class FilRobot(SimRobot):
         self.harness.close()
 
 
-def make_robot(fw: FirmwareInfo) -> Callable[[TrialSetup], SimRobot]:
-    """A `LiveSim` robot factory: each robot boots a fresh harness (an Arduino's reset)."""
+class FilFactory:
+    """A `LiveSim` robot factory: each robot boots a fresh harness (an Arduino's reset).
 
-    def factory(setup: TrialSetup) -> SimRobot:
-        return FilRobot(setup, fw)
+    The sketch's baud is read once, off UART0's registers of a separate run from
+    reset (`probe_baud`), so `baud` is known before the first robot exists.
+    """
 
-    return factory
+    def __init__(self, fw: FirmwareInfo) -> None:
+        self.fw = fw
+        self.baud = probe_baud(fw)
+
+    def __call__(self, setup: TrialSetup) -> SimRobot:
+        if self.baud is not None:
+            setup = dataclasses.replace(setup, baud=self.baud)
+        return FilRobot(setup, self.fw, baud=self.baud)
+
+
+def make_robot(fw: FirmwareInfo) -> FilFactory:
+    return FilFactory(fw)

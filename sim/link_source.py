@@ -42,6 +42,7 @@ class SimLinkSource:
             baud=o.baud,
         )
         make_robot: Callable[[TrialSetup], SimRobot] = SimRobot
+        self.link_baud: int | None = o.baud  # the robot's UART speed (the pty ignores it)
         fw = getattr(o, "firmware", None)
         if fw is not None:  # the sketch under simavr in place of the Python firmware model
             from sim.cli import firmware_conflicts
@@ -49,9 +50,10 @@ class SimLinkSource:
             from sim.fil_kernel import warm_up
             from sim.fil_robot import make_robot as fil_factory
 
-            firmware_conflicts(o.controller, o.baud, 25.0)
+            firmware_conflicts(o.baud, 25.0)
             warm_up()
-            make_robot = fil_factory(check_firmware(fw))
+            factory = fil_factory(check_firmware(fw))
+            make_robot, self.link_baud = factory, factory.baud
         self.robot = make_robot(setup)
         self._truth: queue.Queue[dict[str, float]] = queue.Queue()
         self.endpoint = PtyEndpoint()

@@ -220,6 +220,7 @@ class LiveSim:
         self.announce = announce or (lambda _line: None)
         self.armed = not arm_on_attach  # the robot's output goes to the link
         self.recordings = 0  # recorders that attached (arm_on_attach)
+        self.last_recording_s: float | None = None  # robot t when the last recorder left
         self._generation = -1
         self._next: SimRobot | None = None
         if arm_on_attach:
@@ -259,6 +260,7 @@ class LiveSim:
                 if not self._read_commands():
                     break
             self.robot.advance_to(time.monotonic() - start)
+            self.last_recording_s = self.robot.t_s
             self.announce(
                 f"recorder detached at t = {self.robot.t_s:.1f} s; "
                 "idle until the next recorder attaches"

@@ -9,6 +9,7 @@ end-to-end tests record `twip-sim serve --firmware` through its pty and
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 from collections.abc import Iterator
@@ -52,6 +53,21 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Path
     )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     yield build / "twip_robot.elf", build / "twip_fil"
+
+
+@pytest.fixture(scope="module")
+def built115(built: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The sketch's ELF built with `make -C firmware sketch BAUD=115200` (its own folder)."""
+    b115 = tmp_path_factory.mktemp("fil_b115")
+    shutil.copytree(built[0].parent / "core", b115 / "core", copy_function=shutil.copy2)
+    r = subprocess.run(
+        ["make", "-C", str(FW), f"BUILD={b115}", "BAUD=115200", "sketch"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return b115 / "twip_robot.elf"
 
 
 @pytest.fixture
@@ -109,25 +125,16 @@ def test_the_sketch_reads_the_virtual_mpu6050_and_drives_the_motors(
     assert [a.command for a in acks] == ["S"] and 1995 <= acks[0].t_ms <= 2010
 
 
-def test_encoder_edges_are_counted_by_the_sketch(built: tuple[Path, Path], tmp_path: Path) -> None:
+def test_encoder_edges_are_counted_by_the_sketch(built: tuple[Path, Path], built115: Path) -> None:
     """Quadrature edges on D2/D4 and D3/D12 reach the sketch's counters exactly, both signs,
     through its pull-ups (at 115200 bit/s its telemetry carries the counts)."""
     import os
 
     from sim.fil import FirmwareHarness, FirmwareInfo
 
-    b115 = tmp_path / "b115"
-    shutil.copytree(built[0].parent / "core", b115 / "core", copy_function=shutil.copy2)
-    r = subprocess.run(
-        ["make", "-C", str(FW), f"BUILD={b115}", "BAUD=115200", "sketch"],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     os.environ["TWIP_FIL_HARNESS"] = str(built[1])
     try:
-        h = FirmwareHarness(FirmwareInfo(b115 / "twip_robot.elf", ""))
+        h = FirmwareHarness(FirmwareInfo(built115, ""))
         dec = Decoder()
         tel: list[Telemetry] = []
         for i in range(2500):
@@ -234,47 +241,59 @@ def test_serve_firmware_flat_trial_balances_acks_and_stops(
 def test_serve_firmware_speed_bump_recovers(
     tmp_path: Path, fil_env: dict[str, str], built: tuple[Path, Path]
 ) -> None:
-    path, _ = record_serve(tmp_path, fil_env, built[0], "speed_bump", "20", 12)
+    path, err = record_serve(tmp_path, fil_env, built[0], "speed_bump", "20", 12)
+    # the command it prints records with the labels of what it runs
+    assert "record it with: twip-record --port /dev/pts/" in err, err
+    assert " --scenario speed_bump --payload-g 20\n" in err, err
+    # its last line: the time it served and the recording's own length, not the idle robot's
+    last = err.strip().splitlines()[-1]
+    assert re.search(
+        r"stopped after \d+\.\d s served, 1 recordings \(the last 1[12]\.\d s ", last
+    ), last
     t = report(path, fil_env)
     assert t["success"] and t["recovered"], t
     assert t["telemetry_rate_hz"] >= 20 and t["lost_frames"] == 0, t
     assert [a["command"] for a in topics(path)["/robot/ack"]][:2] == ["F", "S"]
 
 
-def test_record_port_sim_firmware_has_the_elf_in_its_metadata(
-    tmp_path: Path, fil_env: dict[str, str], built: tuple[Path, Path]
-) -> None:
-    import hashlib
-
-    elf = built[0]
+def record_sim(tmp: Path, env: dict[str, str], elf: Path, *extra: str) -> tuple[Path, dict]:
+    """`twip-record --port sim --firmware elf` with `extra`: (trial file, its metadata)."""
+    argv = ["--port", "sim", "--firmware", str(elf), "--out", str(tmp), *extra, "--quiet"]
     r = subprocess.run(
-        [
-            *cli("twip-record"),
-            "--port",
-            "sim",
-            "--firmware",
-            str(elf),
-            "--scenario",
-            "speed_bump",
-            "--payload-g",
-            "20",
-            "--seed",
-            "1",
-            "--out",
-            str(tmp_path),
-            "--quiet",
-        ],
+        [*cli("twip-record"), *argv],
         capture_output=True,
         text=True,
-        env=fil_env,
+        env=env,
         timeout=180,
     )
     assert r.returncode == 0, r.stderr
-    (path,) = tmp_path.glob("*.mcap")
+    (path,) = tmp.glob("*.mcap")
     with open(path, "rb") as f:
-        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    return path, meta
+
+
+def test_record_port_sim_firmware_has_the_elf_in_its_metadata(
+    tmp_path: Path, fil_env: dict[str, str], built: tuple[Path, Path]
+) -> None:
+    """The sketch's controller is the user's: --controller labels it, truthfully, everywhere."""
+    import hashlib
+
+    elf = built[0]
+    path, meta = record_sim(
+        tmp_path, fil_env, elf, "--scenario", "speed_bump", "--payload-g", "20", "--seed", "1",
+        "--controller", "pid",
+    )  # fmt: skip
+    assert path.name.endswith("_speed_bump_20g_pid_t01.mcap"), path.name
+    assert meta["trial"]["controller"] == "pid", meta["trial"]
     assert meta["sim"]["firmware"] == "twip_robot.elf"
     assert meta["sim"]["firmware_sha256"] == hashlib.sha256(elf.read_bytes()).hexdigest()
+    model = json.loads(meta["sim"]["model"])
+    setup = model["setup"]
+    assert setup["controller"] == "pid" and "USER CODE" in setup["controller_is"]
+    # the Python model's gains are not what ran: not in the record
+    assert "pid" not in model and "lqr_k" not in model, sorted(model)
+    assert setup["baud"] == 9600 and "telemetry_hz" not in setup, setup
     t = report(path, fil_env)
     assert t["success"] and t["recovered"] and t["onset_s"] is not None, t
     truth = topics(path)["/sim/truth"]
@@ -291,16 +310,13 @@ def test_record_port_sim_firmware_has_the_elf_in_its_metadata(
         (["twip-sim", "serve", "--firmware", "nope.elf"], "--firmware nope.elf: cannot read it"),
         (["twip-sim", "serve", "--firmware", "pyproject.toml"], "not an AVR ELF file"),
         (
-            ["twip-sim", "serve", "--firmware", "ELF", "--controller", "pid"],
-            "--controller does not apply with --firmware",
-        ),
-        (
             ["twip-record", "--port", "sim", "--firmware", "ELF", "--baud", "115200"],
             "--baud does not apply with --firmware",
         ),
         (
             ["twip-sim", "serve", "--firmware", "ELF", "NOHARNESS"],
-            "the harness /nonexistent is not built",
+            "the harness /nonexistent is not built (TWIP_FIL_HARNESS names it; build it "
+            f"with make -C {FW.resolve()} fil)",
         ),
     ],
 )
@@ -322,3 +338,37 @@ def test_bad_firmware_options_are_refused_in_one_line(
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and msg in lines[0], r.stderr
+
+
+def test_record_port_sim_firmware_at_115200_says_the_sketchs_baud(
+    tmp_path: Path, fil_env: dict[str, str], built115: Path
+) -> None:
+    """A BAUD=115200 sketch: the start event and the sim metadata give its UBRR0's baud."""
+    path, meta = record_sim(
+        tmp_path, fil_env, built115, "--duration", "2", "--seed", "2", "--controller", "my pd"
+    )
+    setup = json.loads(meta["sim"]["model"])["setup"]
+    assert setup["baud"] == 115200 and setup["controller"] == "my pd", setup
+    assert "telemetry_hz" not in setup, setup
+    m = topics(path)
+    (start,) = [e for e in m["/trial/event"] if e["kind"] == "start"]
+    assert start["text"] == "recording sim at 115200 bit/s", start
+    tel = m["/robot/telemetry"]
+    assert tel and all(x.get("enc_left") is not None for x in tel), tel[:2]
+
+
+@pytest.mark.parametrize(
+    ("regs", "baud"),
+    [
+        ((207, 0x02, 0x18), 9600),  # Arduino's Serial.begin(9600): U2X0, UBRR0 207
+        ((16, 0x02, 0x18), 115200),  # 117647 bit/s, 2.1 % fast: the 115200 of Arduinos
+        ((16, 0x00, 0x18), 57600),  # no U2X0 (Arduino's 57600 at 16 MHz)
+        ((3, 0x00, 0x18), 250000),
+        ((1000, 0x00, 0x18), 999),  # no standard rate within 3 %: the register's own
+        ((207, 0x02, 0x00), None),  # transmitter off: the sketch has not set it yet
+    ],
+)
+def test_the_baud_comes_from_uart0s_registers(regs: tuple[int, int, int], baud: int) -> None:
+    from sim.fil import register_baud
+
+    assert register_baud(*regs) == baud

@@ -11,7 +11,8 @@
  * request's bytes queued for the UART's receiver (simavr paces reception at
  * the configured baud). The reply carries the motor duty read from the
  * hardware (timer0 compare registers and COM bits for D5/D6, IN1..IN4 from
- * PORTD/PORTB) and the bytes the UART sent during the step. `cycles == 0`
+ * PORTD/PORTB), UART0's baud registers (UBRR0, U2X0, TXEN0) and the bytes
+ * the UART sent during the step. `cycles == 0`
  * ends the session. Wiring (docs/hardware.md): ENA D5 (OC0B), IN1 D7, IN2 D8,
  * ENB D6 (OC0A), IN3 D9, IN4 D10; encoders A/B: left D2 (INT0)/D4, right D3
  * (INT1)/D12; MPU6050 at 0x68 on TWI.
@@ -37,6 +38,10 @@
 #define R_TCCR0A 0x44
 #define R_OCR0A 0x47
 #define R_OCR0B 0x48
+#define R_UCSR0A 0xC0
+#define R_UCSR0B 0xC1
+#define R_UBRR0L 0xC4
+#define R_UBRR0H 0xC5
 #define COM0A1 (1 << 7)
 #define COM0B1 (1 << 5)
 
@@ -56,6 +61,8 @@ struct fil_rep {
     uint8_t mpu_config;   /* CONFIG (DLPF) as the sketch set it */
     uint8_t state;        /* simavr cpu state */
     uint32_t twi_reads;   /* MPU6050 bytes read by the sketch so far */
+    uint16_t ubrr0;       /* UART0's baud divisor as the sketch set it (UBRR0H:UBRR0L) */
+    uint8_t ucsr0a, ucsr0b; /* U2X0 (bit 1: divisor 8, else 16); TXEN0 (bit 3) */
     uint16_t n_tx;        /* UART bytes that follow */
 };
 #pragma pack(pop)
@@ -259,6 +266,9 @@ int main(int argc, char **argv) {
         rp.mpu_config = mpu.reg[MPU_CONFIG];
         rp.state = (uint8_t)st;
         rp.twi_reads = mpu.bytes_read;
+        rp.ubrr0 = (uint16_t)(((avr->data[R_UBRR0H] & 0x0F) << 8) | avr->data[R_UBRR0L]);
+        rp.ucsr0a = avr->data[R_UCSR0A];
+        rp.ucsr0b = avr->data[R_UCSR0B];
         rp.n_tx = (uint16_t)tx_len;
         if (write_full(out, &rp, sizeof rp) != 0 || write_full(out, tx_buf, tx_len) != 0)
             return 0;

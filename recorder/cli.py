@@ -114,7 +114,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=Path,
         metavar="ELF",
         help="--port sim: run this sketch under simavr in the loop instead of the Python "
-        "firmware model (make -C firmware sketch fil)",
+        "firmware model (make -C firmware sketch fil); its controller is yours: --controller "
+        "labels it (lqr, the default, is the shipped sketch's)",
     )
     ap.add_argument(
         "--camera",

@@ -283,7 +283,11 @@ def serve(a: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
-    print(f"twip-sim: record it with: {record_command(a, endpoint.port, baud)}", file=sys.stderr)
+    print(
+        f"twip-sim: record it with: {record_command(a, endpoint.port, baud)}",
+        file=sys.stderr,
+        flush=True,
+    )
     begin = time.monotonic()
     try:
         sim.run(a.duration)

@@ -372,3 +372,23 @@ def test_the_baud_comes_from_uart0s_registers(regs: tuple[int, int, int], baud: 
     from sim.fil import register_baud
 
     assert register_baud(*regs) == baud
+
+
+def test_the_harness_hint_names_the_installed_firmware_folder(
+    built: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Without TWIP_FIL_HARNESS the missing harness is the installed tree's: the hint names
+    that folder absolutely, whatever the current folder is."""
+    import sim.fil
+    from recorder.errors import ConfigError
+
+    monkeypatch.delenv("TWIP_FIL_HARNESS", raising=False)
+    monkeypatch.setattr(sim.fil, "FIRMWARE_DIR", tmp_path / "firmware")
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError) as e:
+        sim.fil.check_firmware(built[0])
+    h = tmp_path / "firmware" / "build" / "twip_fil"
+    assert str(e.value) == (
+        f"--firmware: the harness {h} is not built "
+        f"(make -C {tmp_path / 'firmware'} fil; needs libsimavr-dev)"
+    )

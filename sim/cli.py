@@ -301,8 +301,8 @@ def serve(a: argparse.Namespace) -> int:
     last_s = sim.robot.t_s if sim.armed else sim.last_recording_s
     last = f" (the last {last_s:.1f} s of robot time)" if last_s is not None else ""
     print(
-        f"twip-sim: stopped after {time.monotonic() - begin:.1f} s served, {sim.recordings} "
-        f"recordings{last}, {sim.reboots} reboots; "
+        f"twip-sim: stopped after {sim.reboots} reboots, {sim.recordings} recordings{last}, "
+        f"{time.monotonic() - begin:.1f} s served; "
         f"commands received: {''.join(sim.commands) or '-'}",
         file=sys.stderr,
     )

@@ -248,7 +248,7 @@ def test_serve_firmware_speed_bump_recovers(
     # its last line: the time it served and the recording's own length, not the idle robot's
     last = err.strip().splitlines()[-1]
     assert re.search(
-        r"stopped after \d+\.\d s served, 1 recordings \(the last 1[12]\.\d s ", last
+        r"stopped after 0 reboots, 1 recordings \(the last 1[12]\.\d s .*, \d+\.\d s served;", last
     ), last
     t = report(path, fil_env)
     assert t["success"] and t["recovered"], t

@@ -53,7 +53,7 @@ def test_serve_prints_the_record_command_with_its_labels_and_the_recordings_leng
         meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
     assert (meta["trial"]["payload_side"], meta["trial"]["controller"]) == ("left", "pid")
     last = err.strip().splitlines()[-1]
-    m = re.search(r"stopped after (\d+\.\d) s served, 1 recordings \(the last (\d+\.\d) s ", last)
+    m = re.search(r"0 reboots, 1 recordings \(the last (\d+\.\d) s .*, (\d+\.\d) s served;", last)
     assert m, last
-    served, rec_s = float(m.group(1)), float(m.group(2))
+    rec_s, served = float(m.group(1)), float(m.group(2))
     assert 3.9 <= rec_s < 5.5 and served >= rec_s + 2.5, last

@@ -184,7 +184,12 @@ def test_the_trials_page_marks_a_live_trial_and_links_its_live_page() -> None:
     html = (
         environment()
         .get_template("trials.html")
-        .render(title="x", **views.trials_page(rows, views.TrialQuery()))
+        .render(
+            title="x",
+            **views.trials_page(rows, views.TrialQuery()),
+            # as web/pages.py gives it: the indexer's status (both rows analysed)
+            index={"trials": len(rows), "analysed": len(rows)},
+        )
     )
     live_row = next(ln for ln in html.split("<tr") if LIFT in ln)
     assert "● live" in live_row and f"href='/live/{LIFT}'" in live_row

@@ -28,6 +28,7 @@ from analysis.report import analyse
 from recorder import contract
 from recorder.quickinfo import FOOTER_BYTES, QuickInfo, quick_info
 from recorder.writer import TrialWriter
+from web import indexer
 
 from .conftest import ROOT, SAMPLES
 
@@ -409,18 +410,29 @@ def _busy_worker(server_pid: int) -> int | None:
 def test_a_worker_killed_mid_analysis_is_replaced_and_nothing_is_lost(
     tmp_path: Path, serve: Callable[..., str]
 ) -> None:
+    """The worker is caught on the CPU (an analysis takes milliseconds: /proc is watched
+    without pause), frozen there with SIGSTOP, seen holding the indexer up, then killed."""
     import signal
 
-    copies(tmp_path, 30)
+    n = 200  # a second or so of analyses: time enough to catch the worker at one
+    copies(tmp_path, n)
     url = serve(tmp_path, "--workers", "1")
     port = int(url.rsplit(":", 1)[1])
     server = wait_until(lambda: _server_pid(port), 10)
-    wait_until(lambda: get_json(url + "/api/status")["analysed"] >= 1)  # analysing now
-    victim = wait_until(lambda: _busy_worker(server), 120)
-    before = get_json(url + "/api/status")["analysed"]
-    os.kill(victim, signal.SIGKILL)  # as the OOM killer would
+    deadline = time.monotonic() + 120
+    while (victim := _busy_worker(server)) is None:
+        assert time.monotonic() < deadline, "the worker was never seen analysing"
+    os.kill(victim, signal.SIGSTOP)  # frozen mid-analysis
+    try:
+        time.sleep(2 * indexer.FLUSH_S)  # what was analysed before is committed
+        before = get_json(url + "/api/status")["analysed"]
+        time.sleep(4 * indexer.FLUSH_S)
+        held = get_json(url + "/api/status")["analysed"]
+        assert held == before < n  # its analysis never finishes: the indexer waits on it
+    finally:
+        os.kill(victim, signal.SIGKILL)  # as the OOM killer would
     final = wait_until(lambda: all_analysed(url))
-    assert final == {"trials": 30, "analysed": 30} and before < 30
+    assert final == {"trials": n, "analysed": n}
     rows = get_json(url + "/api/trials")["trials"]
     assert all(t["status"] == "finished" and t["trial"] is not None for t in rows)
     assert victim not in _children(server)  # replaced

@@ -20,7 +20,7 @@ import pytest
 
 from analysis.labels import FIELDS
 
-from .webserver import ARGS, CHROMIUM, LONG_NOTE, TOKEN, folder, serve
+from .webserver import ARGS, CHROMIUM, LONG_NOTE, TOKEN, folder, serve, wait_analysed
 
 pytestmark = [
     pytest.mark.slow,
@@ -38,6 +38,7 @@ TIPPED = "20260101-000000_flat_0g_pid_published_t01.mcap"
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     d = folder(tmp_path_factory.mktemp("layout"))
     with serve(d) as url:
+        wait_analysed(url)  # the rows read here are the analysed ones, not "analysing…"
         yield url
 
 

@@ -3,11 +3,13 @@
 `folder(d)` fills `d` with the sample trials and two short simulated recordings
 made by the real `twip-record`: one with camera frames and a long note, one on
 the speed bump; `serve(d)` starts `twip-web` on a free port with a token and
-waits until it answers.
+waits until it answers; `wait_analysed(url)` waits until the background indexer
+has analysed every trial (`/api/status`), for tests that read the analysed rows.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -85,3 +87,16 @@ def serve(d: Path) -> Iterator[str]:
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def wait_analysed(url: str, timeout_s: float = 120) -> dict[str, int]:
+    """Wait until `/api/status` says every trial is analysed (no "analysing…" row left)."""
+    req = urllib.request.Request(url + "/api/status", headers={"Authorization": f"Bearer {TOKEN}"})
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with urllib.request.urlopen(req, timeout=60) as r:
+            status: dict[str, int] = json.loads(r.read())
+        if status["trials"] > 0 and status["analysed"] == status["trials"]:
+            return status
+        assert time.monotonic() < deadline, f"the indexer did not finish: {status}"
+        time.sleep(0.1)

@@ -10,6 +10,7 @@ import sys
 import time
 import urllib.request
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,38 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def stop(proc: subprocess.Popen[Any]) -> None:
+    """Kill `proc` if it still runs, reap it and close its pipes (a failing test leaks nothing)."""
+    if proc.poll() is None:
+        proc.kill()
+    try:
+        proc.wait(timeout=30)
+    finally:
+        for f in (proc.stdin, proc.stdout, proc.stderr):
+            if f is not None:
+                f.close()
+
+
+@contextmanager
+def web(folder: Path, token: str | None = None) -> Iterator[str]:
+    """`twip-web` serving `folder` for the block: its base URL; stopped and reaped after."""
+    proc, url = start_web(folder, token)
+    try:
+        yield url
+    finally:
+        stop(proc)
+
+
+@contextmanager
+def recording(out: Path, *extra: str) -> Iterator[subprocess.Popen[str]]:
+    """`start_recording` for the block; the recorder is stopped and reaped after."""
+    proc = start_recording(out, *extra)
+    try:
+        yield proc
+    finally:
+        stop(proc)
+
+
 def start_web(folder: Path, token: str | None = None) -> tuple[subprocess.Popen[bytes], str]:
     """`twip-web` on a free port, answering; (process, base URL)."""
     port = free_port()
@@ -33,16 +66,19 @@ def start_web(folder: Path, token: str | None = None) -> tuple[subprocess.Popen[
     url = f"http://127.0.0.1:{port}"
     headers = {"Authorization": f"Bearer {token}"} if token else {}
     deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, "twip-web exited at start"
-        try:
-            req = urllib.request.Request(url + "/api/trials", headers=headers)
-            with urllib.request.urlopen(req, timeout=60):
-                return proc, url
-        except OSError:
-            time.sleep(0.2)
-    proc.kill()
-    raise AssertionError("twip-web did not start")
+    try:
+        while time.monotonic() < deadline:
+            assert proc.poll() is None, "twip-web exited at start"
+            try:
+                req = urllib.request.Request(url + "/api/trials", headers=headers)
+                with urllib.request.urlopen(req, timeout=60):
+                    return proc, url
+            except OSError:
+                time.sleep(0.2)
+        raise AssertionError("twip-web did not start")
+    except BaseException:
+        stop(proc)
+        raise
 
 
 def start_recording(out: Path, *extra: str) -> subprocess.Popen[str]:

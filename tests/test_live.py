@@ -28,7 +28,7 @@ from web import live
 from web.app import create_app
 
 from .conftest import ROOT, SAMPLES
-from .livehelp import sse, start_recording, start_web, wait_for_new_file
+from .livehelp import recording, sse, wait_for_new_file, web
 
 TOKEN = "live-test-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -40,10 +40,8 @@ FIELDS = ("log_time", "t_robot_ms", "seq", "pitch_deg", "pwm_left", "pwm_right")
 @pytest.fixture(scope="module")
 def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
     d = tmp_path_factory.mktemp("live")
-    proc, url = start_web(d, TOKEN)
-    yield url, d
-    proc.terminate()
-    proc.wait(timeout=10)
+    with web(d, TOKEN) as url:
+        yield url, d
 
 
 def _file_telemetry(p: Path) -> int:
@@ -52,15 +50,22 @@ def _file_telemetry(p: Path) -> int:
 
 
 @pytest.mark.slow
-def test_sse_streams_the_recording_and_ends_with_finished(served: tuple[str, Path]) -> None:
+@pytest.mark.parametrize("codec", contract.CAMERA_CODECS)
+def test_sse_streams_the_recording_and_ends_with_finished(
+    served: tuple[str, Path], codec: str
+) -> None:
+    """Either camera codec (H.264 is the default): the frames come as JPEGs all the same."""
     url, d = served
-    out = d / "sse"
-    rec = start_recording(out)
-    p = wait_for_new_file(out, rec)
-    rel = f"sse/{p.name}"
-    events: list[tuple[str, Any, int]] = list(sse(f"{url}/api/live/{rel}", AUTH))
-    _, err = rec.communicate(timeout=120)
-    assert rec.returncode == 0, err
+    out = d / f"sse-{codec}"
+    with recording(out, "--camera-codec", codec) as rec:
+        p = wait_for_new_file(out, rec)
+        rel = f"{out.name}/{p.name}"
+        events: list[tuple[str, Any, int]] = list(sse(f"{url}/api/live/{rel}", AUTH))
+        _, err = rec.communicate(timeout=120)
+        assert rec.returncode == 0, err
+    topic = contract.CAMERA_VIDEO_TOPIC if codec == "h264" else contract.CAMERA_IMAGE_TOPIC
+    channels = scan_file(str(p), want=lambda _t: False).channels.values()
+    assert [c.topic for c in channels if c.topic in contract.CAMERA_TOPICS] == [topic]
     names = [e for e, _, _ in events]
     assert names[-1] == "finished"
     fin = events[-1][1]
@@ -152,55 +157,55 @@ def test_the_live_page_scrolls_shows_frames_and_turns_into_the_trial_page(
 
     url, d = served
     out = d / "page"
-    rec = start_recording(out)
-    p = wait_for_new_file(out, rec)
     console: list[str] = []
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page(viewport={"width": 1400, "height": 1000})
-        page.on("console", lambda m: console.append(m.text))
-        # ?token=: the server sets the cookie that the page's EventSource then carries
-        page.goto(f"{url}/live/page/{p.name}?token={TOKEN}")
-        page.wait_for_load_state("load")
-        pitch = page.locator("#live-pitch")
-        img = page.locator("#live-frame")
-        _wait(lambda: int(pitch.get_attribute("data-samples") or 0) > 10, "telemetry samples")
-        _wait(lambda: int(img.get_attribute("data-n") or -1) >= 0, "a camera frame")
-        t1, n1, shot1 = (
-            _float(pitch.get_attribute("data-t-right")),
-            img.get_attribute("data-n"),
-            pitch.screenshot(),
-        )
-        time.sleep(1.5)
-        t2, n2, shot2 = (
-            _float(pitch.get_attribute("data-t-right")),
-            img.get_attribute("data-n"),
-            pitch.screenshot(),
-        )
-        assert t2 > t1 + 1.0, (t1, t2)  # the plot scrolls in real time
-        assert shot1 != shot2  # and what it draws moves
-        assert n2 != n1  # the camera frame changed
-        assert int(pitch.get_attribute("data-shown") or 0) > 10
-        assert page.locator("#link-telemetry_hz").inner_text() not in ("", "–")
-        assert page.locator("#link-lost_frames").inner_text() == "0"
-        # a page opened late catches up: it shows the present, not the file's beginning
-        late = browser.new_page(viewport={"width": 1400, "height": 1000})
-        late.goto(f"{url}/live/page/{p.name}?token={TOKEN}")  # (a context of its own)
-        late_pitch, late_img = late.locator("#live-pitch"), late.locator("#live-frame")
-        _wait(lambda: int(late_pitch.get_attribute("data-samples") or 0) > 10, "late samples")
-        _wait(lambda: int(late_img.get_attribute("data-n") or -1) >= 0, "a late frame")
-        t_late = _float(late_pitch.get_attribute("data-t-right"))
-        t_first = _float(pitch.get_attribute("data-t-right"))
-        assert abs(t_late - t_first) < 2.0, (t_late, t_first)
-        late.close()
-        if SCREENSHOTS:  # mid-trial: after the bump (at ~4 s), before the end (12 s)
-            _wait(lambda: _float(pitch.get_attribute("data-t-right")) >= 7.0, "7 s of trial")
-            page.screenshot(path=str(ROOT / "docs" / "images" / "live.png"), full_page=True)
-        page.wait_for_url("**/trial/page/**", timeout=120_000)
-        page.wait_for_selector("#plot-pitch svg", timeout=60_000)
-        browser.close()
-    rec.communicate(timeout=60)
-    assert rec.returncode == 0
+    with recording(out) as rec:  # the default codec: H.264
+        p = wait_for_new_file(out, rec)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.on("console", lambda m: console.append(m.text))
+            # ?token=: the server sets the cookie that the page's EventSource then carries
+            page.goto(f"{url}/live/page/{p.name}?token={TOKEN}")
+            page.wait_for_load_state("load")
+            pitch = page.locator("#live-pitch")
+            img = page.locator("#live-frame")
+            _wait(lambda: int(pitch.get_attribute("data-samples") or 0) > 10, "telemetry samples")
+            _wait(lambda: int(img.get_attribute("data-n") or -1) >= 0, "a camera frame")
+            t1, n1, shot1 = (
+                _float(pitch.get_attribute("data-t-right")),
+                img.get_attribute("data-n"),
+                pitch.screenshot(),
+            )
+            time.sleep(1.5)
+            t2, n2, shot2 = (
+                _float(pitch.get_attribute("data-t-right")),
+                img.get_attribute("data-n"),
+                pitch.screenshot(),
+            )
+            assert t2 > t1 + 1.0, (t1, t2)  # the plot scrolls in real time
+            assert shot1 != shot2  # and what it draws moves
+            assert n2 != n1  # the camera frame changed
+            assert int(pitch.get_attribute("data-shown") or 0) > 10
+            assert page.locator("#link-telemetry_hz").inner_text() not in ("", "–")
+            assert page.locator("#link-lost_frames").inner_text() == "0"
+            # a page opened late catches up: it shows the present, not the file's beginning
+            late = browser.new_page(viewport={"width": 1400, "height": 1000})
+            late.goto(f"{url}/live/page/{p.name}?token={TOKEN}")  # (a context of its own)
+            late_pitch, late_img = late.locator("#live-pitch"), late.locator("#live-frame")
+            _wait(lambda: int(late_pitch.get_attribute("data-samples") or 0) > 10, "late samples")
+            _wait(lambda: int(late_img.get_attribute("data-n") or -1) >= 0, "a late frame")
+            t_late = _float(late_pitch.get_attribute("data-t-right"))
+            t_first = _float(pitch.get_attribute("data-t-right"))
+            assert abs(t_late - t_first) < 2.0, (t_late, t_first)
+            late.close()
+            if SCREENSHOTS:  # mid-trial: after the bump (at ~4 s), before the end (12 s)
+                _wait(lambda: _float(pitch.get_attribute("data-t-right")) >= 7.0, "7 s of trial")
+                page.screenshot(path=str(ROOT / "docs" / "images" / "live.png"), full_page=True)
+            page.wait_for_url("**/trial/page/**", timeout=120_000)
+            page.wait_for_selector("#plot-pitch svg", timeout=60_000)
+            browser.close()
+        rec.communicate(timeout=60)
+        assert rec.returncode == 0
     csp = [m for m in console if "Content Security Policy" in m]
     assert not csp, csp
 

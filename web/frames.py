@@ -99,3 +99,55 @@ def frame_near(p: Path, target_ns: int) -> bytes | None:
         return None
     image = decode_last(near.best_gop)
     return None if image is None else to_jpeg(image)
+
+
+class LiveVideo:
+    """The pictures of a growing `/camera/video` stream, decoded as the access units come.
+
+    One H.264 decoder per live stream is fed each access unit once, in order, and
+    only when a picture is wanted (`feed` keeps the units since the last wanted
+    picture; a keyframe drops the undecoded ones before it, which it does not
+    need). So a stream costs at most one decode per recorded frame, and a first
+    look at a long file decodes from its last keyframe only.
+    """
+
+    def __init__(self) -> None:
+        self._cc: Any = None
+        self._pending: list[bytes] = []
+        self._keyed = False  # a keyframe has been seen: what follows is decodable
+
+    def feed(self, data: bytes) -> bool:
+        """Take one `foxglove.CompressedVideo` message; False if it cannot be decoded yet."""
+        from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
+
+        msg = CompressedVideo()
+        msg.ParseFromString(data)
+        sample = bytes(msg.data)
+        if not sample:
+            return False
+        if is_keyframe(sample):
+            self._pending = []  # not needed: decoding restarts at this keyframe
+            self._keyed = True
+        elif not self._keyed:
+            return False  # no keyframe yet: not decodable
+        self._pending.append(sample)
+        return True
+
+    def picture(self) -> bytes | None:
+        """The newest picture fed so far as a JPEG (None: nothing decodable)."""
+        import av
+
+        if not self._pending:
+            return None
+        if self._cc is None:
+            self._cc = av.CodecContext.create("h264", "r")
+            self._cc.thread_count = 1  # a picture out for each unit in (no frame threads)
+        last = None
+        pending, self._pending = self._pending, []
+        for s in pending:
+            try:
+                for fr in self._cc.decode(av.Packet(s)):
+                    last = fr
+            except av.error.InvalidDataError:  # a damaged unit: the next keyframe recovers
+                continue
+        return None if last is None else to_jpeg(last.to_ndarray(format="bgr24"))

@@ -28,12 +28,11 @@ from urllib.parse import quote
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, Response, StreamingResponse
 
-from recorder import contract
 from recorder.errors import TwipError
-from recorder.mcapscan import scan_file
 from web.cache import one_line
 from web.deps import Cache, trial_file
-from web.livefeed import FrameRing, LiveFeed, jpeg_of
+from web.frames import frame_near
+from web.livefeed import FrameRing, LiveFeed
 from web.templating import render
 
 router = APIRouter()
@@ -41,6 +40,7 @@ POLL_S = 0.1  # how often a stream looks at its file
 KEEPALIVE_S = 5.0  # a comment this often: a closed connection is noticed, proxies keep it
 IDLE_END_S = 30.0
 MAX_STREAMS = 64  # open live streams per server (each holds a file open and polls it)
+NEWEST_NS = 1 << 62  # a publish time after any frame: the frame nearest it is the last
 
 
 def _rings(request: Request) -> dict[Path, FrameRing]:
@@ -113,14 +113,8 @@ def api_live_frame(
 
 def _newest_frame(p: Path) -> bytes | None:
     """The file's last camera frame, read from the file (no stream is following it)."""
-    last: list[bytes] = []
-
-    def sink(_cid: int, _log: int, _pub: int, data: memoryview) -> None:
-        last[:] = [bytes(data)]
-
     try:
-        scan_file(str(p), want=lambda t: t == contract.CAMERA_IMAGE_TOPIC, sink=sink)
-        return jpeg_of(last[0]) if last else None
+        return frame_near(p, NEWEST_NS)  # JPEG as stored, or H.264 decoded from its keyframe
     except Exception:  # an unreadable file or frame: no frame
         return None
 

@@ -18,7 +18,9 @@ them); each is a name and a JSON-ready value:
 
 A first step on a file already long sends its last `WINDOW_S` of telemetry,
 its newest frame, its whole (thinned) path and every event. Camera frames are
-kept in a `FrameRing` that the frame endpoint answers from.
+kept in a `FrameRing` that the frame endpoint answers from: JPEGs of
+`/camera/image` as stored, pictures of `/camera/video` (H.264) decoded by one
+decoder per stream (web/frames.py `LiveVideo`) and encoded as JPEGs.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ from urllib.parse import quote
 from recorder import contract
 from recorder.tail import McapTail, TailMessage
 
+from .frames import LiveVideo
+
 WINDOW_S = 30.0  # telemetry a first step sends from a file already recording
 RATE_WINDOW_NS = 2_000_000_000  # rates over the last 2 s of the file
 FRAME_EVERY_NS = 100_000_000  # >= 5 fps for the page: one frame each 0.1 s
@@ -46,7 +50,7 @@ TOPICS = frozenset(
         contract.POSE.name,
         contract.NAV_TARGET.name,
         contract.TRIAL_EVENT.name,
-        contract.CAMERA_IMAGE_TOPIC,
+        *contract.CAMERA_TOPICS,
     )
 )
 POSE_KEYS = ("x_cm", "y_cm", "x_px", "y_px", "heading_deg")
@@ -127,6 +131,7 @@ class LiveFeed:
         self._meta_seen: set[str] = set()
         self._warned = 0
         self._frames_seen = 0
+        self._video = LiveVideo()
         self._last_frame_ns = -FRAME_EVERY_NS
         self._last_pose_ns = -POSE_EVERY_NS
         self._tel_times: deque[int] = deque()
@@ -157,6 +162,8 @@ class LiveFeed:
             self._collect(self.tail.poll(STEP_BYTES), acc)
             while self._first and self.tail.behind():  # catching up: read to the end
                 self._collect(self.tail.poll(STEP_BYTES), acc)  # (frames are not kept)
+            if self._first and acc.frames:  # H.264: the newest frame decoded once caught up
+                self._picture_late(acc)
             events = self._events(acc)
             self._first = False
             if self.tail.finished:
@@ -168,7 +175,7 @@ class LiveFeed:
     def _collect(self, msgs: list[TailMessage], acc: _Batch) -> None:
         for m in msgs:
             topic = m.topic
-            if topic == contract.CAMERA_IMAGE_TOPIC:
+            if topic in contract.CAMERA_TOPICS:
                 if f := self._frame(m):
                     acc.frames.append(f)
                     if self._first:
@@ -215,17 +222,40 @@ class LiveFeed:
         n = self._frames_seen
         self._frames_seen += 1
         self._frame_times.append(m.log_time)
-        if m.log_time - self._last_frame_ns < FRAME_EVERY_NS:
+        video = m.topic == contract.CAMERA_VIDEO_TOPIC
+        try:  # every access unit goes to the decoder (it needs them all, in order)
+            decodable = self._video.feed(m.data) if video else True
+        except Exception:  # an unreadable message is no frame
+            decodable = False
+        if m.log_time - self._last_frame_ns < FRAME_EVERY_NS or not decodable:
             return None
+        f = {"n": n, "log_time": m.log_time, "url": self.frame_url(n)}
+        if video and self._first:  # catching up: only the newest is decoded, at the end
+            self._last_frame_ns = m.log_time
+            return {**f, "late": True}
         try:
-            jpeg = jpeg_of(m.data)
+            jpeg = self._video.picture() if video else jpeg_of(m.data)
         except Exception:  # an unreadable frame is no frame
             return None
         if not jpeg:
             return None
         self._last_frame_ns = m.log_time
         self.frames.put(n, jpeg)
-        return {"n": n, "log_time": m.log_time, "url": self.frame_url(n)}
+        return f
+
+    def _picture_late(self, acc: _Batch) -> None:
+        """The newest frame of a first step, decoded from its keyframe (or dropped)."""
+        f = acc.frames[-1]
+        if not f.pop("late", False):
+            return
+        try:
+            jpeg = self._video.picture()
+        except Exception:
+            jpeg = None
+        if jpeg:
+            self.frames.put(f["n"], jpeg)
+        else:
+            acc.frames.clear()
 
     def _rates(self, now_ns: int) -> dict[str, float]:
         """Telemetry samples and camera frames per second over the file's last 2 s."""

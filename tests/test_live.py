@@ -304,3 +304,44 @@ def test_live_streams_are_capped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
         assert "event: finished" in list(lines)
     with client.stream("GET", "/api/live/a.mcap") as r:  # the first one's end freed its place
         assert r.status_code == 200
+
+
+def test_the_live_decoder_gives_the_newest_picture_from_the_keyframe_on() -> None:
+    """web/frames.py LiveVideo on real H.264 (the recorder's encoder): nothing before the
+    first keyframe, each picture the newest fed, a late start decoded from its keyframe."""
+    import cv2
+    import numpy as np
+
+    from recorder.video import H264Encoder, encode_video_message
+    from web.frames import LiveVideo
+
+    enc = H264Encoder(fps=10.0)
+    colours = [(40 + 20 * (i % 10), 200 - 15 * (i % 10), 90) for i in range(25)]  # BGR
+    msgs = []
+    for i, c in enumerate(colours):  # 2.5 s at 10 fps: keyframes at frames 0, 10, 20
+        img = np.full((48, 64, 3), c, np.uint8)
+        for s in enc.encode(img, 1_000_000_000 + i * 100_000_000):
+            msgs.append((s.keyframe, encode_video_message(s.data, s.capture_ns)))
+    msgs += [(s.keyframe, encode_video_message(s.data, s.capture_ns)) for s in enc.flush()]
+    assert len(msgs) == 25 and [k for k, _ in msgs].count(True) == 3
+
+    def colour(jpeg: bytes | None) -> list[int]:
+        assert jpeg is not None and jpeg[:2] == b"\xff\xd8"
+        img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        return [int(v) for v in img.reshape(-1, 3).mean(axis=0)]
+
+    def near(got: list[int], want: tuple[int, int, int]) -> bool:
+        return all(abs(a - b) <= 8 for a, b in zip(got, want, strict=True))
+
+    live = LiveVideo()
+    assert live.picture() is None  # nothing fed
+    for i, (_, m) in enumerate(msgs):
+        assert live.feed(m)
+        if i % 3 == 0:
+            assert near(colour(live.picture()), colours[i]), i
+    # a stream joining mid-file: no picture until a keyframe, then from it on
+    late = LiveVideo()
+    assert not late.feed(msgs[5][1]) and late.picture() is None
+    for _, m in msgs[6:23]:
+        late.feed(m)
+    assert near(colour(late.picture()), colours[22])

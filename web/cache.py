@@ -29,7 +29,6 @@ import hashlib
 import json
 import logging
 import math
-import sqlite3
 import stat
 import threading
 import time
@@ -44,10 +43,10 @@ from recorder.errors import TrialFileError, os_reason
 from recorder.writer import SOFTWARE
 from web.folder import Listed, list_folder, unchanged
 from web.rows import Listing, Row, collapse
+from web.store import Store
 
 CACHE_NAME = ".twip-cache.sqlite"
 SCHEMA_VERSION = 2
-TABLE = "analyses"
 MAX_REASON = 300  # characters of a broken file's one-line reason
 RELIST_S = 1.0  # with the indexer: a file that grows is seen within this (and RESCAN_S)
 log = logging.getLogger("twip.web")
@@ -138,18 +137,11 @@ class TrialCache:
         self.root = root
         self.params = params or MetricParams()
         self.key = analysis_key(self.params)
-        self._lock = threading.Lock()  # the SQLite connection
         self._flights: dict[tuple[str, int, int], threading.Lock] = {}
         self._flights_lock = threading.Lock()
-        self._db = sqlite3.connect(str(root / CACHE_NAME), check_same_thread=False)
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.execute(
-            f"CREATE TABLE IF NOT EXISTS {TABLE} (rel TEXT PRIMARY KEY, size INTEGER, "
-            "mtime_ns INTEGER, key TEXT, entry TEXT, error TEXT, finished INTEGER, trial_id TEXT)"
-        )
-        self._db.execute("DROP TABLE IF EXISTS trials")  # schema 1: keyed without the version
-        self._db.commit()
-        self.listing = Listing(self._analysed_rows_from_db())
+        # derived data: damaged or deleted, it is made again (web/store.py)
+        self._store = Store(root / CACHE_NAME, refill=self._known)
+        self.listing = Listing({r[0]: _row(r) for r in self._store.records(self.key)})
         self._listed_lock = threading.Lock()
         self._last_listed: tuple[float, dict[str, int], list[Listed]] | None = None
         # set by web.indexer.Indexer while it runs: analyses go to it, lists do not wait
@@ -199,6 +191,11 @@ class TrialCache:
         if need is not None:
             self.listing.wait_for(need, self.scan)
             rows = self.scan()
+            if self.listing.stalled and not self.listing.stopping:  # analysed here, then
+                for f in self.listing.todo(self._listed(False)):
+                    if f[0] == need:
+                        self._analyse_once(*f)
+                        rows = self.scan()
         return rows
 
     def rows(self) -> list[Row]:
@@ -213,6 +210,9 @@ class TrialCache:
         if self.background is None:
             return self.rows()
         self.listing.wait_all(self.scan, timeout_s)
+        if self.listing.stalled and not self.listing.stopping:  # the indexer fails: here
+            for rel, size, mtime in self.listing.todo(self._listed(False)):
+                self._analyse_once(rel, size, mtime)
         return self.rows()
 
     def status(self) -> dict[str, int]:
@@ -222,16 +222,21 @@ class TrialCache:
 
     # --------------------------------------------------------------------- analyses
 
-    def _analysed_rows_from_db(self) -> dict[str, Row]:
-        with self._lock:
-            return {
-                r[0]: _row(r)
-                for r in self._db.execute(
-                    f"SELECT rel, size, mtime_ns, entry, error, finished, trial_id FROM {TABLE} "
-                    "WHERE key = ?",
-                    (self.key,),
-                )
-            }
+    def _known(self) -> list[tuple[Any, ...]]:
+        """Every analysis known, as the store keeps it (to fill a store made again)."""
+        return [
+            (
+                r.rel,
+                r.size,
+                r.mtime_ns,
+                self.key,
+                r.entry_json,
+                r.error,
+                int(r.finished),
+                r.trial_id,
+            )
+            for r in list(self.listing.done.values())
+        ]
 
     def _lookup(self, rel: str, size: int, mtime: int) -> Row | None:
         done = self.listing.done.get(rel)
@@ -257,25 +262,20 @@ class TrialCache:
 
     def record(self, results: list[tuple[str, int, int, Result]]) -> list[Row]:
         """Cache analyses (one commit for all of them) and make them the files' rows."""
-        with self._lock:
-            self._db.executemany(
-                f"INSERT OR REPLACE INTO {TABLE} VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                [
-                    (rel, size, mtime, self.key, res[0], res[1], int(res[2]), res[3])
-                    for rel, size, mtime, res in results
-                ],
-            )
-            self._db.commit()
         rows = [_row((rel, size, mtime, *res)) for rel, size, mtime, res in results]
-        self.listing.record(rows)
+        self.listing.record(rows)  # first: the pages have them whatever the store does
+        self._store.put(
+            [
+                (rel, size, mtime, self.key, res[0], res[1], int(res[2]), res[3])
+                for rel, size, mtime, res in results
+            ]
+        )
         return rows
 
     def forget(self, gone: list[str]) -> None:
         """Drop the cached analyses of files no longer in the folder."""
         if gone:
-            with self._lock:
-                self._db.executemany(f"DELETE FROM {TABLE} WHERE rel = ?", [(g,) for g in gone])
-                self._db.commit()
+            self._store.delete(gone)
 
 
 def _row(c: tuple[Any, ...]) -> Row:

@@ -58,9 +58,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = _Parser(
         prog="twip-web",
         description="Browse a folder of trial files: trials, conditions, plots, a JSON API.",
-        epilog="example: twip-web --trials trials/   then open http://127.0.0.1:8000/",
+        epilog="example: twip-web trials/   then open http://127.0.0.1:8000/",
     )
-    ap.add_argument("--trials", type=Path, default=Path("trials"), help="folder of .mcap files")
+    ap.add_argument(
+        "folder", nargs="?", type=Path, default=None, help="folder of .mcap files (or --trials)"
+    )
+    ap.add_argument(
+        "--trials", type=Path, default=None, help="folder of .mcap files (default: trials)"
+    )
     ap.add_argument(
         "--host", default="127.0.0.1", help="address to bind (127.0.0.1: this machine only)"
     )
@@ -78,6 +83,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "the list answers at once and fills in metrics as they are analysed",
     )
     a = ap.parse_args(argv)
+    if a.folder is not None and a.trials is not None and a.folder != a.trials:
+        ap.error(f"two folders: {a.folder} and --trials {a.trials}; give one")
+    a.trials = a.folder or a.trials or Path("trials")
     if a.token is None:
         a.token = os.environ.get(TOKEN_ENV) or None
         origin = TOKEN_ENV
@@ -133,7 +141,13 @@ def main(argv: list[str] | None = None) -> int:
         )
     else:
         print(f"twip-web: {a.trials.resolve()} on {url}", file=sys.stderr)
-    kw: dict[str, Any] = {"host": a.host, "port": a.port, "log_level": "warning"}
+    # SIGTERM or Ctrl-C: requests still open after this are cut, then the indexer stops
+    kw: dict[str, Any] = {
+        "host": a.host,
+        "port": a.port,
+        "log_level": "warning",
+        "timeout_graceful_shutdown": 5,
+    }
     uvicorn.run(app, **kw)
     return 0
 

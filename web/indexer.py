@@ -87,6 +87,7 @@ class Indexer:
         self._thread.start()
 
     def stop(self) -> None:
+        self.cache.listing.halt(stopping=True)  # pages waiting for analyses answer now
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
@@ -119,14 +120,20 @@ class Indexer:
                     self.cache.scan()  # the rows, and what is still due
                     last_scan = time.monotonic()
                 self._submit()
+                if self.cache.listing.stalled:
+                    self.cache.listing.halt(stalled=False)
             except Exception:  # the indexer must outlive anything; the pages still answer
                 log.exception("twip-web: the indexer failed; going on")
+                self.cache.listing.halt(stalled=True)  # what pages wait for: analysed there
                 time.sleep(1.0)
             self._wake.wait(FLUSH_S if self._buffer or self._flying else RESCAN_S)
             self._wake.clear()
-        self._collect()
-        if self._buffer:
-            self.cache.record(self._buffer)
+        try:
+            self._collect()
+            if self._buffer:
+                self.cache.record(self._buffer)
+        except Exception:
+            log.exception("twip-web: the indexer failed while stopping")
 
     def _flush_due(self) -> bool:
         return (

@@ -118,6 +118,22 @@ class Listing:
         self.pending: list[Listed] = []  # files whose analysis is due, urgent ones first
         self.urgent: set[str] = set()
         self.gone: list[str] = []  # analysed files no longer in the folder
+        # set by the indexer: it is failing (the waits end, what is waited for is analysed
+        # in-process), or it is stopping (the server shuts down: the waits end)
+        self.stalled = False
+        self.stopping = False
+
+    def halt(self, stalled: bool | None = None, stopping: bool = False) -> None:
+        """The indexer is failing (or well again), or stopping: waiting pages stop waiting."""
+        with self._lock:
+            if stalled is not None:
+                self.stalled = stalled
+            self.stopping = self.stopping or stopping
+            self.changed.notify_all()
+
+    @property
+    def halted(self) -> bool:
+        return self.stalled or self.stopping
 
     def _current(self, f: Listed) -> Row | None:
         d = self.done.get(f[0])
@@ -256,7 +272,7 @@ class Listing:
         rescan()
         while time.monotonic() < deadline:
             with self._lock:
-                if self._analysed(rel) is not False:
+                if self._analysed(rel) is not False or self.halted:
                     return
                 self.changed.wait(0.25)
             rescan()
@@ -266,7 +282,7 @@ class Listing:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:
-                if all(r.analysed for r in self._rows):
+                if self.halted or all(r.analysed for r in self._rows):
                     return
                 self.changed.wait(0.25)
             rescan()

@@ -182,3 +182,52 @@ def quick_info(path: str | os.PathLike[str]) -> QuickInfo:
             return QuickInfo(finished, None)
     finally:
         os.close(fd)
+
+
+OP_MESSAGE, OP_CHUNK = 0x05, 0x06
+_TIMES = struct.Struct("<QQ")  # a chunk's message_start_time, message_end_time
+_MSG_TIME = struct.Struct("<HIQ")  # a message's channel_id, sequence, log_time
+
+
+@dataclass(frozen=True)
+class Progress:
+    """How far a file's records reach: for telling a recording that grows from one left behind."""
+
+    magic: bool  # the file starts with the MCAP magic
+    newest_ns: int | None  # the newest log_time of the whole chunks and messages walked
+    offset: int  # where the walk stopped (the first record not whole yet)
+
+
+def progress(path: str | os.PathLike[str], since: Progress | None = None) -> Progress:
+    """Walk the file's records from `since` (an earlier walk of the same file) on.
+
+    Reads the 9-byte record headers, plus 16 bytes of each chunk (its message
+    times) or message (its log_time): never a decompression. OSError if the
+    file cannot be opened; garbage gives `magic=False`.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        size = os.fstat(fd).st_size
+        if since is None or not since.magic or since.offset > size:
+            if os.pread(fd, len(MAGIC), 0) != MAGIC:
+                return Progress(False, None, 0)
+            since = Progress(True, None, len(MAGIC))
+        at, newest = since.offset, since.newest_ns
+        while at + _REC.size <= size:
+            op, n = _REC.unpack(os.pread(fd, _REC.size, at))
+            end = at + _REC.size + n
+            if end > size or op == OP_FOOTER or op == 0:
+                break  # not whole yet, or the end
+            t: int | None = None
+            if op == OP_CHUNK and n >= _TIMES.size:
+                t = _TIMES.unpack(os.pread(fd, _TIMES.size, at + _REC.size))[1]
+            elif op == OP_MESSAGE and n >= _MSG_TIME.size:
+                t = _MSG_TIME.unpack(os.pread(fd, _MSG_TIME.size, at + _REC.size))[2]
+            if t is not None and (newest is None or t > newest):
+                newest = t
+            at = end
+        return Progress(True, newest, at)
+    except struct.error:
+        return Progress(True, since.newest_ns if since else None, since.offset if since else 0)
+    finally:
+        os.close(fd)

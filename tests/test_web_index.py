@@ -240,13 +240,16 @@ def test_a_trial_page_and_the_conditions_while_indexing(
     assert all_analysed(url)
 
 
-def _write_trial(path: Path, frames: int, scenario: str = "flat", finish: bool = True) -> None:
+def _write_trial(
+    path: Path, frames: int, scenario: str = "flat", finish: bool = True, t0_ns: int = 0
+) -> None:
     w = TrialWriter(path)
     w.metadata("trial", {"scenario": scenario, "controller": "lqr", "payload_g": "0"})
     for i in range(frames):
         msg = {"t_robot_ms": i * 40, "seq": i % 256, "pitch_deg": 0.1 * (i % 7)}
         msg |= {"pwm_left": 0, "pwm_right": 0}
-        w.write(contract.TELEMETRY.name, msg, i * 40_000_000 + 1, i * 40_000_000 + 1)
+        t = t0_ns + i * 40_000_000 + 1
+        w.write(contract.TELEMETRY.name, msg, t, t)
     if finish:
         w.close()
     else:  # what a recording looks like meanwhile: data flushed, no footer yet
@@ -302,7 +305,8 @@ def test_a_file_being_recorded_is_live_and_listed_first(
     old = time.time() - 3600
     os.utime(tmp_path / "killed.mcap", (old, old))
     url = serve(tmp_path, "--workers", "1")
-    _write_trial(tmp_path / "zz_recording.mcap", 50, finish=False)  # unfinished, just written
+    # unfinished, just written, its messages of now
+    _write_trial(tmp_path / "zz_recording.mcap", 50, finish=False, t0_ns=time.time_ns() - 2 * 10**9)
     rows = get_json(url + "/api/trials")["trials"]
     assert rows[0]["file"] == "zz_recording.mcap" and rows[0]["live"] is True
     assert rows[0]["status"] == "unfinished"

@@ -19,9 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from recorder.metadata import TrialMeta
-from recorder.quickinfo import quick_info
+from recorder.quickinfo import Progress, progress, quick_info
 
-LIVE_S = 10.0  # an unfinished file modified this recently is being recorded now
+LIVE_S = 10.0  # an unfinished file modified this recently may be being recorded now
+RECENT_S = 30.0  # ... if its newest message is this young (or it grew, or holds none yet)
 LIVE_REANALYSE_S = 5.0  # a live file is analysed again at most this often
 Listed = tuple[str, int, int]  # rel, size, mtime_ns
 
@@ -44,7 +45,7 @@ class Row:
     @property
     def status(self) -> str:
         if self.error is not None:
-            return "broken"
+            return "starting" if self.live else "broken"  # live: no whole chunk yet
         return "finished" if self.finished else "unfinished"
 
     @property
@@ -73,7 +74,7 @@ def collapse(rows: list[Row]) -> list[Row]:
             groups.setdefault(r.trial_id, []).append(r)
         else:
             out.append(r)
-    rank = {"finished": 0, "unfinished": 1, "broken": 2}
+    rank = {"finished": 0, "unfinished": 1, "starting": 1, "broken": 2}
     for members in groups.values():
         members.sort(key=lambda r: (rank[r.status], r.recovered, r.rel))
         best, others = members[0], members[1:]
@@ -121,6 +122,8 @@ class Listing:
         # set by the indexer: it is failing (the waits end, what is waited for is analysed
         # in-process), or it is stopping (the server shuts down: the waits end)
         self.stalled = False
+        self._growth: dict[str, tuple[int, float | None]] = {}  # rel -> size, when it grew
+        self._progress: dict[str, Progress] = {}  # rel -> how far its records were walked
         self.stopping = False
 
     def halt(self, stalled: bool | None = None, stopping: bool = False) -> None:
@@ -148,9 +151,8 @@ class Listing:
         """The rows of this listing of the folder (the last ones if nothing changed)."""
         now = time.time()
         with self._lock:
-            live = frozenset(
-                f[0] for f in files if now - f[2] / 1e9 < LIVE_S and not self._finished(root, f)
-            )
+            clock = time.monotonic()
+            live = frozenset(f[0] for f in files if self._is_live(root, f, now, clock))
             if files == self._files and live == self._live:
                 return self._rows
             self._files, self._live = files, live
@@ -160,9 +162,34 @@ class Listing:
             self.gone = [g for g in self.done if g not in names]
             for g in self.gone:
                 del self.done[g]
+            for g in [g for g in self._progress if g not in names]:
+                del self._progress[g]
+                self._growth.pop(g, None)
             listed = set(files)  # the metadata of versions no longer there is dropped
             self._quick = {f: q for f, q in self._quick.items() if f in listed}
             return self._rows
+
+    def _is_live(self, root: Path, f: Listed, now: float, clock: float) -> bool:
+        """Being recorded now: an unfinished MCAP file, modified in the last LIVE_S, that grew
+        while listed in the last LIVE_S, or whose newest message is younger than RECENT_S, or
+        that holds no message yet (starting). Garbage, an empty file or a recording left
+        behind (killed, copied in: a fresh mtime, old messages, no growth) is not live."""
+        rel, size, mtime = f
+        if now - mtime / 1e9 >= LIVE_S or self._finished(root, f):
+            self._growth.pop(rel, None)
+            return False
+        last = self._growth.get(rel)
+        grew_at = None if last is None else (last[1] if last[0] == size else clock)
+        self._growth[rel] = (size, grew_at)
+        try:
+            p = self._progress[rel] = progress(root / rel, self._progress.get(rel))
+        except OSError:
+            return False
+        if not p.magic:
+            return False
+        if grew_at is not None and clock - grew_at < LIVE_S:
+            return True
+        return p.newest_ns is None or now - p.newest_ns / 1e9 < RECENT_S
 
     def _finished(self, root: Path, f: Listed) -> bool:
         d = self._current(f)

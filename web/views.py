@@ -17,7 +17,7 @@ from urllib.parse import quote, urlencode
 from analysis.labels import label, outcome
 from analysis.loader import Trial
 from analysis.metrics import MetricParams
-from analysis.report import build_report
+from analysis.report import build_report, remarks
 from recorder import contract
 from web.cache import Row, finite, one_line
 
@@ -70,6 +70,8 @@ SORTABLE: dict[str, Callable[[Row], Any]] = {
     "status": lambda r: r.status,
 }
 
+SORT_ALIASES = {"peak_pitch_deg": "peak", "recovery_s": "recovery"}  # JSON names: the columns
+
 # the trials table's columns: (sort key or None, field whose label heads it, left-aligned)
 COLUMNS: tuple[tuple[str | None, str, bool], ...] = (
     ("file", "file", True),
@@ -88,7 +90,7 @@ COLUMNS: tuple[tuple[str | None, str, bool], ...] = (
 # the report entry's fields the table shows
 ROW_FIELDS = ("success", *(f for _, f, _ in COLUMNS[1:] if f not in ("status", "outcome")))
 SUCCESS = ("yes", "no")
-STATUSES = ("finished", "unfinished", "broken")
+STATUSES = ("finished", "unfinished", "starting", "broken")
 SORT_PARAMS = ("sort", "order")
 
 
@@ -227,6 +229,15 @@ def columns(q: TrialQuery) -> list[dict[str, Any]]:
     return [_column(key, name, left, q) for key, name, left in COLUMNS]
 
 
+def damaged(e: dict[str, Any] | None) -> str | None:
+    """ "damaged data" (or the like) when the reader lost or refused some of the file, as
+    twip-report's notes say it; None for an intact file."""
+    if e is None:
+        return None
+    found = [n for n in remarks(e) if "damaged" in n or "refused" in n or "duplicated" in n]
+    return "; ".join(dict.fromkeys(found)) or None
+
+
 def table_row(r: Row) -> dict[str, Any]:
     """A row of the trials table: the file, its link and status, the entry's shown fields.
 
@@ -240,6 +251,7 @@ def table_row(r: Row) -> dict[str, Any]:
         "link": live_url(r.rel) if live else trial_url(r.rel),
         "live": live,
         "status": r.status,
+        "damaged": damaged(e),  # data lost or refused on reading: said beside the status
         "error": r.error,
         "note": duplicate_note(r),
         "outcome": outcome(e) if e is not None else None,

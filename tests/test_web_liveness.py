@@ -97,3 +97,16 @@ def test_a_file_with_damaged_data_says_so_in_its_row(tmp_path: Path) -> None:
     assert _row(cache, "intact.mcap")["damaged"] is None
     page = TestClient(create_app(tmp_path)).get("/").text
     assert page.count("damaged data</span>") == 1
+
+
+def test_the_live_page_of_a_file_not_growing_says_so(tmp_path: Path) -> None:
+    shutil.copy(UNFINISHED, tmp_path / "killed.mcap")  # fresh mtime, not growing
+    w = _starting(tmp_path / "rec.mcap")
+    try:
+        client = TestClient(create_app(tmp_path))
+        left = client.get("/live/killed.mcap").text
+        assert "not growing" in left and "data-stale=" in left and "id=live-badge" not in left
+        now = client.get("/live/rec.mcap").text
+        assert "not growing" not in now and "id=live-badge" in now
+    finally:
+        w.abandon()

@@ -165,4 +165,14 @@ def live_page(request: Request, rel: str, cache: Cache) -> HTMLResponse:
     trial_file(cache, rel)
     q = quote(rel)
     urls = {"stream": f"/api/live/{q}", "trial": f"/trial/{q}", "frame": f"/api/live/{q}/frame"}
-    return render(request, "live.html", f"{Path(rel).name} (live)", {"name": rel, "urls": urls})
+    row = next((r for r in cache.scan() if r.rel == rel), None)
+    stale = None  # a file that is not being recorded now: the page says so, not "receiving"
+    if row is not None and not row.live:
+        stale = (
+            "This file is finished: not being recorded."
+            if row.finished
+            else "Not recording: this file is unfinished but not growing (its recorder stopped "
+            "or was killed, or it was copied here). What follows is its last data, not live."
+        )
+    ctx = {"name": rel, "urls": urls, "stale": stale}
+    return render(request, "live.html", f"{Path(rel).name} (live)", ctx)

@@ -36,7 +36,9 @@
   function displayMs() { return Date.now() - delayMs; }
 
   const es = new EventSource(state.dataset.streamUrl);
-  es.addEventListener("open", () => { if (!ended) state.textContent = "Recording: receiving live data."; });
+  es.addEventListener("open", () => {
+    if (!ended) state.textContent = state.dataset.stale || "Recording: receiving live data.";
+  });
   es.addEventListener("error", () => {
     if (!ended) state.textContent = "Connection to the server lost; retrying…";
   });
@@ -88,7 +90,8 @@
       const cell = document.getElementById("link-" + k);
       if (cell && l[k] !== undefined) cell.textContent = String(l[k]);
     }
-    document.getElementById("link-connected").textContent = l.connected ? "yes" : "no (link down)";
+    document.getElementById("link-connected").textContent = state.dataset.stale
+      ? "no (not recording now)" : l.connected ? "yes" : "no (link down)";
   });
   es.addEventListener("warning", (e) => {
     for (const w of JSON.parse(e.data)) {

@@ -29,6 +29,6 @@ def test_live_layout_plots_pitch_and_both_pwm_shows_the_camera_and_raw_messages(
     raw = [c["topicPath"] for k, c in cfg.items() if k.startswith("RawMessages!")]
     assert raw and all(t in contract.JSON_TOPICS for t in raw)
     images = [c["imageMode"]["imageTopic"] for k, c in cfg.items() if k.startswith("Image!")]
-    assert images == [contract.CAMERA_IMAGE_TOPIC]
+    assert images == [contract.CAMERA_VIDEO_TOPIC]  # H.264, the recorder's default codec
     # live: the plots follow the newest data
     assert all(c["followingViewWidth"] > 0 for k, c in cfg.items() if k.startswith("Plot!"))

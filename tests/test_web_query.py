@@ -98,3 +98,42 @@ def test_the_folder_is_a_positional_argument_too(tmp_path: Path) -> None:
         cwd=ROOT,
     )
     assert r.returncode == 2 and "no such folder" in r.stderr
+
+
+def test_the_counter_names_trials_and_files_and_the_icon_is_served(tmp_path: Path) -> None:
+    for p in sorted(SAMPLES.glob("2026*.mcap"))[:3]:
+        shutil.copy(p, tmp_path / p.name)
+        shutil.copy(p, tmp_path / ("copy_" + p.name))  # the same trial twice
+    c = TestClient(create_app(tmp_path))
+    page = c.get("/").text
+    assert "<p id=count>3 of 3 trials (6 files: the copies of a trial count once)</p>" in page
+    assert "rel=icon" in page
+    icon = c.get("/favicon.ico")
+    assert icon.status_code == 200 and icon.headers["content-type"].startswith("image/svg+xml")
+    assert icon.text.startswith("<svg")
+
+
+def test_long_names_are_cut_in_the_middle_keeping_their_ends() -> None:
+    from web.views import shown_name
+
+    a = "20260101-000000_speed_bump_20g_lqr_t01.mcap"
+    b = "20260101-000000_speed_bump_35g_pid_t01.mcap"
+    assert shown_name("short.mcap") == "short.mcap"
+    sa, sb = shown_name("folder/deeper/" + a), shown_name("folder/deeper/" + b)
+    assert sa != sb and len(sa) == 44 and "…" in sa
+    assert sa.endswith("20g_lqr_t01.mcap") and sa.startswith("folder/")
+
+
+def test_a_trial_event_repeating_a_robot_event_is_one_row_naming_both(
+    client: TestClient,
+) -> None:
+    name = "20260101-000000_speed_bump_20g_lqr_t01.mcap"
+    events = client.get(f"/api/trials/{name}").json()["events"]
+    kinds = [e["kind"] for e in events]
+    assert "disturbance" in kinds and "DISTURBANCE" not in kinds
+    merged = next(e for e in events if e["kind"] == "disturbance")
+    assert merged["source"] == "robot (DISTURBANCE) → trial"
+    assert not merged["text"].startswith("robot event")
+    assert "BOOT" in kinds  # a robot event of its own stays
+    page = client.get(f"/trial/{name}").text
+    assert page.count("first contact with the obstacle") == 1

@@ -31,6 +31,15 @@ DOC_ASSETS = {
 _INLINE_SCRIPT = re.compile(r"<script>(.*?)</script>", re.S)
 
 
+FAVICON = Path(__file__).resolve().parent / "static" / "favicon.svg"
+
+
+@router.get("/favicon.ico")
+def favicon() -> FileResponse:
+    """The dashboard's icon (an SVG, which browsers take at this address too)."""
+    return FileResponse(FAVICON, media_type="image/svg+xml")
+
+
 @router.get("/")
 def trials_page(request: Request, cache: Cache, q: Filters) -> HTMLResponse:
     data = views.trials_page(cache.rows(), q)

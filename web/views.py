@@ -8,7 +8,6 @@ stay raw: the templates format and escape them.
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields
 from typing import Any
@@ -20,6 +19,8 @@ from analysis.metrics import MetricParams
 from analysis.report import build_report, remarks
 from recorder import contract
 from web.cache import Row, finite, one_line
+from web.events import trial_events
+from web.numbers import number
 
 log = logging.getLogger("twip.web")
 
@@ -33,17 +34,6 @@ def value(r: Row, k: str) -> Any:
     if r.entry is not None:
         return r.entry.get(k)
     return r.meta.get(k) if r.meta is not None else None
-
-
-def number(v: Any) -> float | None:
-    """`v` as a finite float, or None (a file may hold any type where a number belongs)."""
-    if isinstance(v, bool) or v is None:
-        return None
-    try:
-        f = float(v)
-    except (TypeError, ValueError, OverflowError):
-        return None
-    return f if math.isfinite(f) else None
 
 
 def _text(r: Row, k: str) -> str:
@@ -238,6 +228,15 @@ def damaged(e: dict[str, Any] | None) -> str | None:
     return "; ".join(dict.fromkeys(found)) or None
 
 
+def shown_name(rel: str, width: int = 44) -> str:
+    """`rel` cut in the middle to `width` characters: the start and the distinguishing end
+    (trial names differ at their ends: condition, controller, trial number)."""
+    if len(rel) <= width:
+        return rel
+    tail = (width - 1) * 3 // 5
+    return rel[: width - 1 - tail] + "…" + rel[-tail:]
+
+
 def table_row(r: Row) -> dict[str, Any]:
     """A row of the trials table: the file, its link and status, the entry's shown fields.
 
@@ -248,6 +247,7 @@ def table_row(r: Row) -> dict[str, Any]:
     live = r.live
     return {
         "rel": r.rel,
+        "name": shown_name(r.rel),
         "link": live_url(r.rel) if live else trial_url(r.rel),
         "live": live,
         "status": r.status,
@@ -267,6 +267,7 @@ def trials_page(all_rows: list[Row], q: TrialQuery) -> dict[str, Any]:
         "rows": [table_row(r) for r in rows],
         "count": len(rows),
         "total": len(all_rows),
+        "files": sum(1 + len(r.duplicates) for r in all_rows),  # copies are one trial
         "selects": selects(all_rows, q),
         "columns": columns(q),
     }
@@ -298,30 +299,6 @@ def detail_head(rel: str, row: Row | None, used: Row | None = None) -> dict[str,
     elif used is not None:
         out["note"] = duplicate_note(used)
     return out
-
-
-def _event(r: Any, source: str, kind_col: str) -> dict[str, Any]:
-    status = r.get("status")
-    return {
-        "t_s": number(r.get("t_s")),
-        "source": source,
-        "kind": str(r.get(kind_col, "")),
-        "text": str(r.get("text", "") or ""),
-        "status": status if isinstance(status, str) else None,
-    }
-
-
-def trial_events(trial: Trial) -> list[dict[str, Any]]:
-    """The trial's and the robot's events, in time order."""
-    events = []
-    for topic, source, kind_col in (
-        (contract.TRIAL_EVENT.name, "trial", "kind"),
-        (contract.ROBOT_EVENT.name, "robot", "code"),
-    ):
-        for _, r in trial.df(topic).iterrows():
-            events.append(_event(r, source, kind_col))
-    events.sort(key=lambda e: e["t_s"] if e["t_s"] is not None else -1e9)
-    return events
 
 
 def link_health(trial: Trial) -> dict[str, Any] | None:

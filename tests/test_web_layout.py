@@ -79,7 +79,11 @@ def test_trials_rows_are_one_line_and_speak_in_words(browser: Any, server: str) 
     assert cell.evaluate("e => e.scrollWidth > e.clientWidth")  # clipped, not wrapped
     assert cell.bounding_box()["height"] <= 40
     # a tipped trial says so on its row
-    tipped = page.locator("table#trials tr", has_text=TIPPED)
+    tipped = page.locator(f'table#trials tr:has(td[title="{TIPPED}"])')  # the name may be cut
+    for _ in range(600):  # the page reloads itself once every trial is analysed
+        if re.search(r"tipped over at \d+\.\d+ s", tipped.inner_text()):
+            break
+        page.wait_for_timeout(100)
     assert re.search(r"tipped over at \d+\.\d+ s", tipped.inner_text())
     # human headings with units
     head = page.locator("table#trials tr").first.inner_text()

@@ -28,12 +28,11 @@ from urllib.parse import quote
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, Response, StreamingResponse
 
-from recorder import contract
 from recorder.errors import TwipError
-from recorder.mcapscan import scan_file
 from web.cache import one_line
 from web.deps import Cache, trial_file
-from web.livefeed import FrameRing, LiveFeed, jpeg_of
+from web.frames import frame_near
+from web.livefeed import FrameRing, LiveFeed
 from web.templating import render
 
 router = APIRouter()
@@ -112,15 +111,10 @@ def api_live_frame(
 
 
 def _newest_frame(p: Path) -> bytes | None:
-    """The file's last camera frame, read from the file (no stream is following it)."""
-    last: list[bytes] = []
-
-    def sink(_cid: int, _log: int, _pub: int, data: memoryview) -> None:
-        last[:] = [bytes(data)]
-
+    """The file's last camera frame, read from the file (no stream is following it),
+    whichever codec recorded it (web/frames.py)."""
     try:
-        scan_file(str(p), want=lambda t: t == contract.CAMERA_IMAGE_TOPIC, sink=sink)
-        return jpeg_of(last[0]) if last else None
+        return frame_near(p, 1 << 62)  # the frame nearest the far future: the last one
     except Exception:  # an unreadable file or frame: no frame
         return None
 

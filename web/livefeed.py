@@ -26,13 +26,16 @@ from __future__ import annotations
 import json
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 from urllib.parse import quote
 
 from recorder import contract
 from recorder.tail import McapTail, TailMessage
+from recorder.video import is_keyframe
+from web.frames import to_jpeg
 
 WINDOW_S = 30.0  # telemetry a first step sends from a file already recording
 RATE_WINDOW_NS = 2_000_000_000  # rates over the last 2 s of the file
@@ -47,6 +50,7 @@ TOPICS = frozenset(
         contract.NAV_TARGET.name,
         contract.TRIAL_EVENT.name,
         contract.CAMERA_IMAGE_TOPIC,
+        contract.CAMERA_VIDEO_TOPIC,
     )
 )
 POSE_KEYS = ("x_cm", "y_cm", "x_px", "y_px", "heading_deg")
@@ -131,6 +135,7 @@ class LiveFeed:
         self._last_pose_ns = -POSE_EVERY_NS
         self._tel_times: deque[int] = deque()
         self._frame_times: deque[int] = deque()
+        self._video = LiveVideo()  # /camera/video (H.264): decoded as it comes
         self.samples = 0  # telemetry samples sent
         self.finished = False
 
@@ -168,6 +173,12 @@ class LiveFeed:
     def _collect(self, msgs: list[TailMessage], acc: _Batch) -> None:
         for m in msgs:
             topic = m.topic
+            if topic == contract.CAMERA_VIDEO_TOPIC:
+                if f := self._video.frame(self, m):
+                    acc.frames.append(f)
+                    if self._first:
+                        del acc.frames[:-1]
+                continue
             if topic == contract.CAMERA_IMAGE_TOPIC:
                 if f := self._frame(m):
                     acc.frames.append(f)
@@ -211,14 +222,14 @@ class LiveFeed:
             self._warned = len(self.tail.warnings)
         return out
 
-    def _frame(self, m: TailMessage) -> dict[str, Any] | None:
+    def _frame(self, m: TailMessage, jpeg_fn: Callable[[], bytes | None] | None = None) -> Any:
         n = self._frames_seen
         self._frames_seen += 1
         self._frame_times.append(m.log_time)
         if m.log_time - self._last_frame_ns < FRAME_EVERY_NS:
             return None
         try:
-            jpeg = jpeg_of(m.data)
+            jpeg = jpeg_fn() if jpeg_fn is not None else jpeg_of(m.data)
         except Exception:  # an unreadable frame is no frame
             return None
         if not jpeg:
@@ -253,3 +264,39 @@ class LiveFeed:
             },
             "arena": {k: _floats(arena.get(k)) for k in ("width_cm", "height_cm")},
         }
+
+
+class LiveVideo:
+    """The H.264 camera of a file being recorded: every access unit goes through one decoder
+    (from the first keyframe on); the picture of a frame that is shown becomes a JPEG."""
+
+    def __init__(self) -> None:
+        self._cc: Any = None
+        self._picture: Any = None
+
+    def frame(self, feed: LiveFeed, m: TailMessage) -> dict[str, Any] | None:
+        try:
+            self._decode(m.data)
+        except Exception:  # a damaged access unit: start again at the next keyframe
+            self._cc = None
+        if self._picture is None:
+            return None
+        return cast("dict[str, Any] | None", feed._frame(m, self._jpeg))
+
+    def _decode(self, data: bytes) -> None:
+        import av
+        from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
+
+        msg = CompressedVideo()
+        msg.ParseFromString(data)
+        sample = bytes(msg.data)
+        if is_keyframe(sample):
+            if self._cc is None:
+                self._cc = av.CodecContext.create("h264", "r")
+        elif self._cc is None:
+            return  # no keyframe yet: not decodable
+        for fr in self._cc.decode(av.Packet(sample)):
+            self._picture = fr
+
+    def _jpeg(self) -> bytes | None:
+        return to_jpeg(self._picture.to_ndarray(format="bgr24"))

@@ -137,3 +137,14 @@ def test_a_trial_event_repeating_a_robot_event_is_one_row_naming_both(
     assert "BOOT" in kinds  # a robot event of its own stays
     page = client.get(f"/trial/{name}").text
     assert page.count("first contact with the obstacle") == 1
+
+
+def test_a_waypoint_event_reads_as_words() -> None:
+    from web.events import _merged
+
+    raw = [
+        {"t_s": 1.0, "source": "trial", "kind": "waypoint_reached", "text": "waypoint_reached: 0"}
+    ]
+    assert _merged(raw)[0]["text"] == "waypoint 1 reached (index 0)"
+    other = [{"t_s": 1.0, "source": "trial", "kind": "note", "text": "waypoint_reached soon"}]
+    assert _merged(other)[0]["text"] == "waypoint_reached soon"

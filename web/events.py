@@ -9,6 +9,7 @@ from analysis.loader import Trial
 from recorder import contract
 from web.numbers import number
 
+_WAYPOINT = re.compile(r"^waypoint_reached:\s*(\d+)$")
 _REPEATS = re.compile(r"^robot event (\w+):?\s*(.*)$")  # a trial event repeating a robot one
 
 
@@ -56,4 +57,8 @@ def _merged(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 e["source"] = f"robot ({r['kind']}) → trial"
                 e["text"] = r["text"] or m.group(2)
                 break
-    return [e for e in events if id(e) not in dropped]
+    out = [e for e in events if id(e) not in dropped]
+    for e in out:
+        if m := _WAYPOINT.match(e["text"]):  # the planner's raw "waypoint_reached: 0"
+            e["text"] = f"waypoint {int(m.group(1)) + 1} reached (index {m.group(1)})"
+    return out

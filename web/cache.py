@@ -235,7 +235,7 @@ class TrialCache:
                 int(r.finished),
                 r.trial_id,
             )
-            for r in list(self.listing.done.values())
+            for r in (list(self.listing.done.values()) if hasattr(self, "listing") else [])
         ]
 
     def _lookup(self, rel: str, size: int, mtime: int) -> Row | None:

@@ -442,6 +442,20 @@ def test_a_worker_killed_mid_analysis_is_replaced_and_nothing_is_lost(
     assert victim not in _children(server)  # replaced
 
 
+def test_a_killed_server_leaves_no_worker_behind(
+    tmp_path: Path, serve: Callable[..., str]
+) -> None:
+    import signal
+
+    copies(tmp_path, 200)
+    url = serve(tmp_path, "--workers", "2")
+    server = wait_until(lambda: _server_pid(int(url.rsplit(":", 1)[1])), 10)
+    workers = wait_until(lambda: _workers(server), 60)
+    os.kill(server, signal.SIGKILL)  # no shutdown at all: the workers must notice alone
+    gone = wait_until(lambda: not any(Path(f"/proc/{w}").exists() for w in workers), 20)
+    assert gone
+
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 

@@ -42,6 +42,9 @@ DIED = "could not analyse: the analysis process died (a crash, or out of memory)
 log = logging.getLogger("twip.web")
 
 
+PARENT_POLL_S = 0.5  # how often a worker checks that its server is still there
+
+
 def default_workers() -> int:
     """One worker per core this process may run on."""
     try:
@@ -50,9 +53,18 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _lower_priority() -> None:
+def _worker_start(parent: int) -> None:
+    """A worker: lower priority, and gone with its server (`parent`, its pid, given by the
+    server: a server killed while the worker was still starting is already gone here)."""
     with contextlib.suppress(OSError):
         os.nice(5)
+
+    def watch() -> None:  # a server killed (kill -9, OOM) leaves no worker behind
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="twip-parent-watch", daemon=True).start()
 
 
 def _work(root: str, rel: str, params: MetricParams) -> Result:
@@ -101,7 +113,8 @@ class Indexer:
         return ProcessPoolExecutor(
             self.workers,
             mp_context=multiprocessing.get_context("spawn"),
-            initializer=_lower_priority,
+            initializer=_worker_start,
+            initargs=(os.getpid(),),
         )
 
     # --------------------------------------------------------------------- loop

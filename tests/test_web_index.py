@@ -442,9 +442,7 @@ def test_a_worker_killed_mid_analysis_is_replaced_and_nothing_is_lost(
     assert victim not in _children(server)  # replaced
 
 
-def test_a_killed_server_leaves_no_worker_behind(
-    tmp_path: Path, serve: Callable[..., str]
-) -> None:
+def test_a_killed_server_leaves_no_worker_behind(tmp_path: Path, serve: Callable[..., str]) -> None:
     import signal
 
     copies(tmp_path, 200)

@@ -123,6 +123,23 @@ def comparison_table(rep: dict[str, Any]) -> str:
     )
 
 
+def _peak_words(e: dict[str, Any]) -> str:
+    """The peak in words; without one, says so (the reason is in the "Why" line)."""
+    if e.get("peak_pitch_deg") is None:
+        return "No peak pitch"
+    at = f" at {_sv('peak_time_s', e)} s" if e.get("peak_time_s") is not None else ""
+    return f"Peak {_sv('peak_pitch_deg', e)}°{at}"
+
+
+def _recovery_words(e: dict[str, Any]) -> str:
+    if e.get("recovery_s") is None:
+        return "no recovery time"
+    words = f"recovery {_sv('recovery_s', e)} s from onset"
+    if e.get("recovery_from_peak_s") is not None:
+        words += f", {_sv('recovery_from_peak_s', e)} s from the peak"
+    return words
+
+
 def trial_section(e: dict[str, Any], plots: dict[str, str] | None, idx: int) -> str:
     name = html.escape(Path(e["file"]).name)
     ok = e.get("success")
@@ -133,9 +150,7 @@ def trial_section(e: dict[str, Any], plots: dict[str, str] | None, idx: int) -> 
         f"{html.escape(word)}</span></h3>"
         f"<p>{html.escape(str(e.get('scenario')))}, {_sv('payload_g', e)} g "
         f"({html.escape(str(e.get('payload_side')))}), {html.escape(str(e.get('controller')))}, "
-        f"trial {_sv('trial_index', e)}. Peak {_sv('peak_pitch_deg', e)}° at "
-        f"{_sv('peak_time_s', e)} s; recovery {_sv('recovery_s', e)} s from onset, "
-        f"{_sv('recovery_from_peak_s', e)} s from the peak; telemetry "
+        f"trial {_sv('trial_index', e)}. {_peak_words(e)}; {_recovery_words(e)}; telemetry "
         f"{_sv('telemetry_rate_hz', e)} Hz, {_sv('lost_frames', e)} lost frames.</p>"
     )
     why = remarks(e)

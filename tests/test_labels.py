@@ -86,6 +86,11 @@ def test_terminal_and_html_reports_use_the_labels() -> None:
     assert "<th>Peak pitch (°)</th>" in html and "PWM increase with load (%)" in html
     sec = trial_section(entries[0], None, 0)
     assert "not a success: tipped over at" in sec and "0 lost frames" in sec
+    # no disturbance measured: said in words, never "Peak -° at - s"
+    assert "-°" not in sec and " - s" not in sec
+    assert "No peak pitch" in sec and "no recovery time" in sec
+    lift = trial_section(entries[1], None, 1)
+    assert re.search(r"Peak \d+\.\d+° at \d+\.\d+ s; recovery \d+\.\d+ s from onset", lift)
 
 
 @dataclass(frozen=True)

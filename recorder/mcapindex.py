@@ -18,9 +18,6 @@ A damaged chunk holding none of the wanted channels is not read, so not named.
 
 from __future__ import annotations
 
-import contextlib
-import mmap
-import os
 import struct
 import threading
 import zlib
@@ -30,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zstandard
 
-from recorder.errors import ScanError
+from recorder.mapfile import mapped
 from recorder.mcapscan import (
     _BAD,
     MAGIC,
@@ -48,7 +45,6 @@ from recorder.mcapscan import (
     _decompress,
     _map,
     _Records,
-    _regular,
     _str,
     scan_bytes,
 )
@@ -83,25 +79,9 @@ class _Summary:
 def read_channels(path: str, want: Callable[[str], bool] = lambda _t: True) -> Scan:
     """The wanted channels of a trial file, through its indexes when they can be trusted;
     else through the tolerant scanner (`mcapscan.scan_file`), with its warnings."""
-    _regular(os.stat(path), path)
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    try:
-        _regular(st := os.fstat(fd), path)
-        if st.st_size == 0:
-            raise ScanError("empty file", path)
-        mm = mmap.mmap(fd, 0, access=mmap.ACCESS_READ)
-    finally:
-        os.close(fd)
-    view = memoryview(mm)
-    try:
+    with mapped(path) as view:
         scan = indexed(view, want)
         return scan if scan is not None else scan_bytes(view, want)
-    except ScanError as e:
-        raise ScanError(e.reason, path) from None
-    finally:
-        view.release()
-        with contextlib.suppress(BufferError):
-            mm.close()
 
 
 def indexed(buf: bytes | memoryview, want: Callable[[str], bool]) -> Scan | None:

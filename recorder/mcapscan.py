@@ -11,10 +11,7 @@ once. A torn last chunk (a killed recorder) gives up its complete messages.
 from __future__ import annotations
 
 import contextlib
-import mmap
-import os
 import re
-import stat
 import struct
 import zlib
 from collections.abc import Callable
@@ -23,6 +20,7 @@ from dataclasses import dataclass, field
 import zstandard
 
 from recorder.errors import ScanError
+from recorder.mapfile import mapped
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
@@ -370,31 +368,6 @@ def scan_file(
     scan: Scan | None = None,
     seq_sink: SeqSink | None = None,
 ) -> Scan:
-    """Scan a file through a memory map (a camera file is never read into RAM whole).
-    Only a regular file is a trial file: anything else is a `ScanError` naming the path,
-    checked before opening and opened non-blocking, so a swapped-in FIFO cannot hang."""
-    _regular(os.stat(path), path)
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    try:
-        _regular(st := os.fstat(fd), path)
-        if st.st_size == 0:
-            raise ScanError("empty file", path)
-        mm = mmap.mmap(fd, 0, access=mmap.ACCESS_READ)
-    finally:
-        os.close(fd)
-    view = memoryview(mm)
-    try:
+    """Scan a file through a memory map (a camera file is never read into RAM whole)."""
+    with mapped(path) as view:
         return scan_bytes(view, want, sink, scan, seq_sink)
-    except ScanError as e:
-        raise ScanError(e.reason, path) from None
-    finally:
-        view.release()
-        with contextlib.suppress(BufferError):
-            mm.close()
-
-
-def _regular(st: os.stat_result, path: str) -> None:
-    if not stat.S_ISREG(st.st_mode):
-        kinds = {stat.S_IFDIR: "a directory", stat.S_IFIFO: "a FIFO", stat.S_IFSOCK: "a socket"}
-        kind = kinds.get(stat.S_IFMT(st.st_mode), "a device")
-        raise ScanError(f"not a regular file ({kind}): only regular files are trial files", path)

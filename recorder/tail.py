@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from recorder.errors import ScanError
+from recorder.mapfile import regular
 from recorder.mcapscan import (
     _BAD,
     _DATA_OPS,
@@ -37,7 +38,6 @@ from recorder.mcapscan import (
     ChannelInfo,
     Scan,
     _Records,
-    _regular,
     _resync,
 )
 
@@ -69,10 +69,10 @@ class McapTail:
 
     def __init__(self, path: str | os.PathLike[str], want: Callable[[str], bool] = lambda _t: True):
         self.path = os.fspath(path)
-        _regular(os.stat(self.path), self.path)
+        regular(os.stat(self.path), self.path)
         self._fd = os.open(self.path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
         try:
-            _regular(os.fstat(self._fd), self.path)
+            regular(os.fstat(self._fd), self.path)
         except ScanError:
             os.close(self._fd)
             raise

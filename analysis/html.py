@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from analysis.labels import label, outcome, show
+from analysis.labels import CONDITION_METRICS, label, outcome, show
 from analysis.report import LEGEND, finite, remarks
 
 _CSS = """
@@ -22,15 +22,6 @@ details summary{cursor:pointer}code{background:#f6f6f6;padding:0 .2em}
 """
 
 
-# the condition table's statistics, in order
-CONDITION_METRICS = (
-    "peak_pitch_deg",
-    "recovery_s",
-    "recovery_from_peak_s",
-    "pwm_loaded_increase_pct",
-    "pwm_asymmetry_pct",
-    "path_error_mean_cm",
-)
 ONE_DECIMAL = ("peak_pitch_deg", "pwm_loaded_increase_pct", "pwm_asymmetry_pct")
 
 

@@ -222,3 +222,14 @@ def glossary(keys: tuple[str, ...] | None = None) -> str:
         f = field(k)
         rows.append(f"| `{k}` | {f.name} | {f.unit or ''} | {kinds[f.kind]} |")
     return "\n".join(rows)
+
+
+# the statistics of a condition, in the order every report shows them
+CONDITION_METRICS = (
+    "peak_pitch_deg",
+    "recovery_s",
+    "recovery_from_peak_s",
+    "pwm_loaded_increase_pct",
+    "pwm_asymmetry_pct",
+    "path_error_mean_cm",
+)

@@ -13,7 +13,7 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from analysis.labels import field, heading, show
+from analysis.labels import CONDITION_METRICS, field, heading, show
 from analysis.report import LEGEND, remarks
 
 # the per-trial table's metric columns, in order (the notes follow)
@@ -26,15 +26,6 @@ TRIAL_COLUMNS = (
     "pwm_asymmetry_pct",
 )
 TRIAL_MORE = ("path_error_mean_cm", "telemetry_rate_hz", "lost_frames")
-# the per-condition statistics, in order
-CONDITION_METRICS = (
-    "peak_pitch_deg",
-    "recovery_s",
-    "recovery_from_peak_s",
-    "pwm_loaded_increase_pct",
-    "pwm_asymmetry_pct",
-    "path_error_mean_cm",
-)
 COMPARISON_COLUMNS = (
     "lqr_mean",
     "pid_mean",

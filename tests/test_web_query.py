@@ -98,6 +98,7 @@ def test_the_folder_is_a_positional_argument_too(tmp_path: Path) -> None:
         cwd=ROOT,
     )
     assert r.returncode == 2 and "no such folder" in r.stderr
+    assert "--trials" not in r.stderr  # names the folder as it was given, not an option
 
 
 def test_the_counter_names_trials_and_files_and_the_icon_is_served(tmp_path: Path) -> None:

@@ -85,6 +85,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     a = ap.parse_args(argv)
     if a.folder is not None and a.trials is not None and a.folder != a.trials:
         ap.error(f"two folders: {a.folder} and --trials {a.trials}; give one")
+    named = "trials folder" if a.folder is not None else "--trials"  # as the user gave it
     a.trials = a.folder or a.trials or Path("trials")
     if a.token is None:
         a.token = os.environ.get(TOKEN_ENV) or None
@@ -94,9 +95,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if a.token is not None and (why := token_problem(a.token)):
         ap.error(f"{origin}: {why}")
     if not a.trials.exists():
-        ap.error(f"--trials {a.trials}: no such folder")
+        ap.error(f"{named} {a.trials}: no such folder")
     if not a.trials.is_dir():
-        ap.error(f"--trials {a.trials}: not a folder")
+        ap.error(f"{named} {a.trials}: not a folder")
     if not is_loopback(a.host) and a.token is None:
         ap.error(
             f"--host {a.host or '(every address)'} serves every trial to the network: "
